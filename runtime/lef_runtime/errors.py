@@ -1,0 +1,36 @@
+"""One exception tree for the runtime. Each constructor writes its own message."""
+
+from __future__ import annotations
+
+
+class LefError(Exception):
+    """Base of every error the runtime raises on purpose."""
+
+
+class InputError(LefError, ValueError):
+    """A frame's points, pose or timestamp cannot be used as given."""
+
+    def __init__(self, name: str, expected: str, got: str) -> None:
+        super().__init__(f"{name}: expected {expected}, got {got}")
+        self.name, self.expected, self.got = name, expected, got
+
+
+class ModelError(LefError):
+    """A model file is missing, unreadable, or does not match the contract."""
+
+
+class ContractVersionError(ModelError):
+    """The model speaks another contract version than this runtime."""
+
+    def __init__(self, model_version: str, runtime_version: str, path: str = "model") -> None:
+        super().__init__(f"{path} has contract version {model_version!r}, but this runtime speaks "
+                         f"version {runtime_version!r}; re-export the model or install a matching runtime")
+        self.model_version, self.runtime_version = model_version, runtime_version
+
+
+class RecordingError(LefError):
+    """A recording (MCAP, point cloud file or folder) cannot be read as asked."""
+
+
+class StateError(LefError):
+    """A saved detector state does not fit this model."""

@@ -1,0 +1,69 @@
+"""Small rigid-body and box helpers shared by the simulator, targets, metrics and runtime."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def transform_points(transform: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (N, 3) points."""
+    return xyz @ transform[:3, :3].T + transform[:3, 3]
+
+
+def yaw_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    """4x4 pose of a frame at (x, y, z) rotated by yaw about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    pose = np.eye(4)
+    pose[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    pose[:3, 3] = [x, y, z]
+    return pose
+
+
+def relative_pose(prev_pose: np.ndarray, cur_pose: np.ndarray) -> np.ndarray:
+    """`prev_from_cur = inv(g_prev) @ g_cur`: maps current vehicle coordinates into the previous frame."""
+    return np.linalg.inv(prev_pose) @ cur_pose
+
+
+def transform_boxes(transform: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Move (N, 7) boxes by a 4x4 transform whose rotation is about z."""
+    out = boxes.copy()
+    out[:, :3] = transform_points(transform, boxes[:, :3])
+    yaw = np.arctan2(transform[1, 0], transform[0, 0])
+    out[:, 6] = wrap_angle(boxes[:, 6] + yaw)
+    return out
+
+
+def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(N, M) bool: point n inside box m (heading-only rotation, z centre, half-open faces excluded)."""
+    if len(boxes) == 0 or len(xyz) == 0:
+        return np.zeros((len(xyz), len(boxes)), dtype=bool)
+    d = xyz[:, None, :3] - boxes[None, :, :3]  # (N, M, 3)
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    local_x = d[..., 0] * c + d[..., 1] * s
+    local_y = -d[..., 0] * s + d[..., 1] * c
+    return ((np.abs(local_x) < boxes[:, 3] / 2) & (np.abs(local_y) < boxes[:, 4] / 2)
+            & (np.abs(d[..., 2]) < boxes[:, 5] / 2))
+
+
+def box_corners_bev(boxes: np.ndarray) -> np.ndarray:
+    """(N, 4, 2) BEV corners, counter-clockwise, of (N, 7) boxes."""
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    half = np.stack([boxes[:, 3], boxes[:, 4]], axis=1) / 2
+    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=float)
+    local = signs[None] * half[:, None]  # (N, 4, 2)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (N, 2, 2)
+    return np.einsum("nij,nkj->nki", rot, local) + boxes[:, None, :2]
+
+
+SIZE_BUCKETS = ("large", "medium", "small")
+
+
+def size_bucket(boxes: np.ndarray) -> np.ndarray:
+    """Vehicle size bucket by largest dimension: 0 large (> 7 m), 1 medium (4-7 m), 2 small (< 4 m)."""
+    largest = boxes[:, 3:6].max(axis=1) if len(boxes) else np.zeros(0)
+    return np.where(largest > 7.0, 0, np.where(largest >= 4.0, 1, 2)).astype(np.int32)
