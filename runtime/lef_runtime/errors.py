@@ -34,3 +34,11 @@ class RecordingError(LefError):
 
 class StateError(LefError):
     """A saved detector state does not fit this model."""
+
+
+class OutputError(LefError):
+    """An output (MCAP, JSON Lines, picture) cannot be written as asked."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = path, reason
