@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from lef_runtime.geometry import box_corners_bev
-from lef_runtime.iou import bev_intersection_area, bev_iou, iou_3d
+from lef_runtime.iou import bev_and_3d_iou, bev_intersection_area, bev_iou, iou_3d
 from shapely.geometry import Polygon
 
 
@@ -85,6 +85,17 @@ def test_iou_3d_multiplies_bev_overlap_by_z_overlap() -> None:
     vol_a, vol_b = a[:, 3:6].prod(axis=1), b[:, 3:6].prod(axis=1)
     expected = inter / (vol_a[:, None] + vol_b[None] - inter)
     np.testing.assert_allclose(iou_3d(a, b), expected, atol=1e-9)
+
+
+def test_bev_and_3d_iou_together_equal_the_separate_functions() -> None:
+    """The one-clip pair (bev, 3d) equals bev_iou and iou_3d and is symmetric in its arguments."""
+    rng = np.random.default_rng(3)
+    a, b = random_boxes(rng, 25, 3.0), random_boxes(rng, 35, 3.0)
+    bev, full = bev_and_3d_iou(a, b)
+    np.testing.assert_array_equal(bev, bev_iou(a, b))
+    np.testing.assert_array_equal(full, iou_3d(a, b))
+    np.testing.assert_allclose(bev_and_3d_iou(b, a)[0], bev.T, atol=1e-12)
+    assert (full <= bev + 1e-12).all() and full.max() > 0
 
 
 def test_iou_3d_of_stacked_boxes_is_zero_and_half_lifted_is_a_third() -> None:

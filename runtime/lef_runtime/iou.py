@@ -82,6 +82,18 @@ def _ratio(intersection: np.ndarray, size_a: np.ndarray, size_b: np.ndarray) -> 
         return np.where(union > 0, intersection / union, 0.0)
 
 
+def bev_and_3d_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(bev_iou, iou_3d)` of (N, 7) and (M, 7) boxes, both (N, M) float64, clipping the rectangles once."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
+    area = bev_intersection_area(a, b)
+    top = np.minimum(a[:, None, 2] + a[:, None, 5] / 2, b[None, :, 2] + b[None, :, 5] / 2)
+    bottom = np.maximum(a[:, None, 2] - a[:, None, 5] / 2, b[None, :, 2] - b[None, :, 5] / 2)
+    volume = area * np.maximum(top - bottom, 0.0)
+    return (_ratio(area, a[:, 3] * a[:, 4], b[:, 3] * b[:, 4]),
+            _ratio(volume, a[:, 3] * a[:, 4] * a[:, 5], b[:, 3] * b[:, 4] * b[:, 5]))
+
+
 def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """(N, M) float64 BEV IoU of (N, 7) and (M, 7) boxes: rotated-rectangle intersection over union."""
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
@@ -91,9 +103,4 @@ def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
 
 def iou_3d(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """(N, M) float64 3D IoU of (N, 7) and (M, 7) boxes: BEV intersection x z overlap over union volume."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
-    top = np.minimum(a[:, None, 2] + a[:, None, 5] / 2, b[None, :, 2] + b[None, :, 5] / 2)
-    bottom = np.maximum(a[:, None, 2] - a[:, None, 5] / 2, b[None, :, 2] - b[None, :, 5] / 2)
-    inter = bev_intersection_area(a, b) * np.maximum(top - bottom, 0.0)
-    return _ratio(inter, a[:, 3] * a[:, 4] * a[:, 5], b[:, 3] * b[:, 4] * b[:, 5])
+    return bev_and_3d_iou(boxes_a, boxes_b)[1]
