@@ -220,8 +220,9 @@ def evaluate(ground_truth: list[dict], predictions: list[dict], *,
       prediction is an FP in its own box's size and range bucket and, having no speed, in every speed
       bucket.
     Departures from the Waymo code: matching is done once per cutoff on all ground truth (Waymo
-    re-matches within size and range shards); there is no minimum heading accuracy for a TP; no
-    no-label zones.
+    re-matches within size and range shards); a prediction matched to a LEVEL_2-only object is
+    ignored at LEVEL_1 (Waymo's measurement counts it as a TP at every level); there is no minimum
+    heading accuracy for a TP; no no-label zones.
 
     Returns, JSON-ready (None where a slot has no ground truth):
       {"classes": {class: {level: metrics}},
