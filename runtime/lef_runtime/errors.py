@@ -42,3 +42,20 @@ class OutputError(LefError):
     def __init__(self, path: str, reason: str) -> None:
         super().__init__(f"{path}: {reason}")
         self.path, self.reason = path, reason
+
+
+class ModelLoadError(ModelError):
+    """A model cannot be used: the file is missing, unreadable, or its metadata is incomplete or invalid."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        super().__init__(f"cannot use model {path}: {reason}")
+        self.path, self.reason = path, reason
+
+
+class GraphSpecError(ModelError):
+    """A graph tensor's name, rank, dimension or dtype differs from the one its metadata's grid implies."""
+
+    def __init__(self, path: str, tensor: str, aspect: str, expected: str, got: str) -> None:
+        super().__init__(f"model {path}: tensor {tensor!r} {aspect}: expected {expected}, got {got}")
+        self.path, self.tensor, self.aspect, self.expected, self.got = path, tensor, aspect, expected, got
+
