@@ -1,0 +1,103 @@
+"""SWFormer-style sparse window backbone: window transformer blocks at strides 1, 2, 4, ..., strided
+sparse downsampling, and top-down multi-scale fusion back to stride 1."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .attention import WindowAttentionLayer, window_position
+from .config import ModelConfig
+from .sparse import cell_ids, downsample_cells, index_map, lookup, pad_rows, window_slots
+
+
+class Level:
+    """A token set at one stride with its lookup map and its two window partitions (plain values)."""
+
+    def __init__(self, coords: Tensor, valid: Tensor, shape: tuple[int, int], cfg: ModelConfig) -> None:
+        self.coords, self.valid, self.shape = coords, valid, shape
+        n = shape[0] * shape[1]
+        self.index = index_map(cell_ids(coords, valid, shape[1], n), n)
+        self.partitions = []
+        for shift in (0, cfg.window // 2):
+            slot, n_sets = window_slots(coords, valid, shape, cfg.window, shift, cfg.set_size)
+            pos = window_position(coords, cfg.window, shift, cfg.d_model)
+            self.partitions.append((slot, n_sets, pos))
+
+
+class Block(nn.Module):
+    """Two window attention layers: the regular partition, then the shifted one."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.set_size = cfg.set_size
+        self.layers = nn.ModuleList(WindowAttentionLayer(cfg.d_model, cfg.heads, cfg.ffn_ratio)
+                                    for _ in range(2))
+
+    def forward(self, x: Tensor, level: Level) -> Tensor:
+        for layer, (slot, n_sets, pos) in zip(self.layers, level.partitions, strict=True):
+            x = layer(x, level.valid, pos, slot, n_sets, self.set_size)
+        return x
+
+
+class Downsample(nn.Module):
+    """Stride x2: each coarse token joins its 2 x 2 children (absent ones are 0), linear-norm."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.proj = nn.Sequential(nn.Linear(4 * dim, dim), nn.LayerNorm(dim))
+
+    def forward(self, x: Tensor, fine: Level, coarse: Level) -> Tensor:
+        r, c = coarse.coords[:, 0:1] * 2, coarse.coords[:, 1:2] * 2  # (T2, 1)
+        dr = torch.tensor([0, 0, 1, 1], device=x.device)
+        dc = torch.tensor([0, 1, 0, 1], device=x.device)
+        child = lookup(fine.index, r + dr, c + dc, fine.shape)  # (T2, 4)
+        out = self.proj(pad_rows(x)[child].reshape(child.shape[0], -1))
+        return torch.where(coarse.valid[:, None], out, torch.zeros_like(out))
+
+
+class Upsample(nn.Module):
+    """Top-down fusion: each fine token joins its coarse parent's features, 2d -> d, residual."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.proj = nn.Sequential(nn.Linear(2 * dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+
+    def forward(self, fine_x: Tensor, coarse_x: Tensor, fine: Level, coarse: Level) -> Tensor:
+        parent = lookup(coarse.index, fine.coords[:, 0] // 2, fine.coords[:, 1] // 2, coarse.shape)
+        out = fine_x + self.proj(torch.cat([fine_x, pad_rows(coarse_x)[parent]], dim=1))
+        return torch.where(fine.valid[:, None], out, torch.zeros_like(out))
+
+
+class Backbone(nn.Module):
+    """Stride-1 tokens (T, d) -> late-stage stride-1 tokens (T, d) through every stride and back."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.stages = nn.ModuleList(nn.ModuleList(Block(cfg) for _ in range(n)) for n in cfg.stage_blocks)
+        self.down = nn.ModuleList(Downsample(cfg.d_model) for _ in cfg.coarse_capacity)
+        self.up = nn.ModuleList(Upsample(cfg.d_model) for _ in cfg.coarse_capacity)
+
+    def levels(self, coords: Tensor, valid: Tensor) -> list[Level]:
+        """The token sets at every stride, coarser ones derived from the finer ones."""
+        cfg = self.cfg
+        levels = [Level(coords, valid, cfg.stride_shape(0), cfg)]
+        for i, capacity in enumerate(cfg.coarse_capacity):
+            fine = levels[-1]
+            c, v = downsample_cells(fine.coords, fine.valid, fine.shape, capacity)
+            levels.append(Level(c, v, cfg.stride_shape(i + 1), cfg))
+        return levels
+
+    def forward(self, x: Tensor, levels: list[Level]) -> Tensor:
+        outs = []
+        for i, blocks in enumerate(self.stages):
+            if i > 0:
+                x = self.down[i - 1](x, levels[i - 1], levels[i])
+            for block in blocks:
+                x = block(x, levels[i])
+            outs.append(x)
+        x = outs[-1]
+        for i in range(len(outs) - 2, -1, -1):
+            x = self.up[i](outs[i], x, levels[i], levels[i + 1])
+        return x

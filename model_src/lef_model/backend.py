@@ -1,0 +1,24 @@
+"""The PyTorch reference as a runtime backend: the same `Detector` loop drives it and onnxruntime."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from lef_runtime.contract import ModelMetadata
+
+from .model import LEF
+
+
+class TorchBackend:
+    """`step(inputs) -> outputs` on numpy arrays, running `LEF.step` in eval mode without gradients."""
+
+    def __init__(self, model: LEF, metadata: ModelMetadata | None = None) -> None:
+        self.model = model.eval()
+        cfg = model.cfg
+        self.metadata = metadata or ModelMetadata(grid=cfg.grid, fusion=cfg.fusion,
+                                                  foreground_threshold=cfg.foreground_threshold)
+
+    @torch.no_grad()
+    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out = self.model.step({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in inputs.items()})
+        return {k: v.numpy() for k, v in out.items()}

@@ -1,0 +1,88 @@
+"""The model's one configuration: frozen, explicit, stored in every checkpoint."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+
+from lef_runtime.contract import STACKED_POINT_FEATURES, Grid
+
+FUSIONS = ("late_to_early", "none", "early_to_early", "late_to_late")
+ATTENTIONS = ("self", "cross", "mix")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    grid: Grid = field(default_factory=Grid)  # BEV grid and graph capacities (the ONNX contract)
+    fusion: str = "late_to_early"  # one of FUSIONS: LEF, single frame, point stacking, late-to-late
+    attention: str = "self"  # fusion window attention: self, cross (keys = history) or mix (both)
+    stack_frames: int = 3  # early_to_early only: frames stacked (the current one included)
+    d_model: int = 64  # token width d; the history state carries d-wide features
+    heads: int = 4  # attention heads
+    window: int = 10  # window edge in cells at every stride (paper: 10 x 10)
+    set_size: int = 32  # tokens per attention set; a window of n tokens splits into ceil(n / set_size) sets
+    stage_blocks: tuple[int, ...] = (1, 1, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, ...
+    coarse_capacity: tuple[int, ...] = (8192, 4096)  # token capacity of each coarser stride
+    ffn_ratio: int = 2  # transformer MLP hidden width = ffn_ratio * d_model
+    pfn_dim: int = 64  # pillar feature net width
+    time_dim: int = 16  # sinusoidal time encoding width
+    min_box_score: float = 0.05  # boxes below this score are marked invalid inside the graph
+    foreground_threshold: float = 0.3  # seg score a token needs to join the next history state
+    center_sigma_min: float = 0.32  # metres: smallest Gaussian sigma of the centre heatmap target
+
+    def __post_init__(self) -> None:
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
+        if self.attention not in ATTENTIONS:
+            raise ValueError(f"attention must be one of {ATTENTIONS}, got {self.attention!r}")
+        if self.d_model % self.heads or self.d_model % 4:
+            raise ValueError(f"d_model {self.d_model} must divide by heads {self.heads} and by 4")
+        if self.grid.history_dim != self.d_model:
+            raise ValueError(f"grid.history_dim {self.grid.history_dim} must equal d_model {self.d_model}")
+        if len(self.coarse_capacity) != len(self.stage_blocks) - 1:
+            raise ValueError("coarse_capacity needs one entry per stride after the first")
+        want = len(STACKED_POINT_FEATURES) if self.fusion == "early_to_early" else 4
+        if len(self.grid.point_features) != want:
+            raise ValueError(f"fusion {self.fusion} needs {want} point features, grid has "
+                             f"{self.grid.point_features}")
+
+    @property
+    def tokens(self) -> int:
+        """Stride-1 token capacity: current pillars plus history-only cells."""
+        return self.grid.max_pillars + self.grid.history_size
+
+    def stride_shape(self, level: int) -> tuple[int, int]:
+        """(rows, cols) of the grid at stride 2**level."""
+        s = 2**level
+        return math.ceil(self.grid.rows / s), math.ceil(self.grid.cols / s)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> ModelConfig:
+        values = dict(values)
+        values["grid"] = Grid.from_dict(values["grid"])
+        for key in ("stage_blocks", "coarse_capacity"):
+            values[key] = tuple(values[key])
+        return cls(**values)
+
+
+def default_config(**overrides) -> ModelConfig:
+    """The shipped CPU model: +-51.2 m at 0.32 m, d = 64, 16k pillars x 20 points, K = 2048, M = 256."""
+    return replace(ModelConfig(), **overrides)
+
+
+def paper_config(**overrides) -> ModelConfig:
+    """The paper's scale: a 164 m square at 0.32 m pillars, d = 128, 10 x 10 windows."""
+    grid = Grid(x_min=-81.92, x_max=81.92, y_min=-81.92, y_max=81.92, max_pillars=32768,
+                history_size=4096, history_dim=128, max_boxes=512)
+    return replace(ModelConfig(grid=grid, d_model=128, heads=8, stage_blocks=(1, 2, 2),
+                               coarse_capacity=(16384, 8192)), **overrides)
+
+
+def variant_config(fusion: str, base: ModelConfig | None = None, **overrides) -> ModelConfig:
+    """`base` turned into another fusion variant (stacking gets the time-lag point channel)."""
+    base = base or default_config()
+    features = STACKED_POINT_FEATURES if fusion == "early_to_early" else base.grid.point_features[:4]
+    return replace(base, grid=replace(base.grid, point_features=features), fusion=fusion, **overrides)

@@ -1,0 +1,77 @@
+"""BEV foreground segmentation (psi, paper III-B) and the CenterPoint-style head with its decoding."""
+
+from __future__ import annotations
+
+import torch
+from lef_runtime.contract import Grid
+from torch import Tensor, nn
+
+from .sparse import lookup, pad_rows
+
+REG_DIM = 8  # dx, dy (cells), z (m), log l, log w, log h, sin, cos
+
+
+def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:
+    head = nn.Sequential(nn.Linear(dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, out))
+    nn.init.constant_(head[-1].bias, bias)
+    return head
+
+
+class Heads(nn.Module):
+    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8)."""
+
+    def __init__(self, dim: int, classes: int) -> None:
+        super().__init__()
+        self.seg = mlp_head(dim, 1, bias=-2.0)
+        self.heatmap = mlp_head(dim, classes, bias=-2.2)  # CenterNet's prior of ~0.1
+        self.regression = mlp_head(dim, REG_DIM)
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        return self.seg(x)[:, 0], self.heatmap(x), self.regression(x)
+
+
+def decode_boxes(grid: Grid, coords: Tensor, reg: Tensor) -> Tensor:
+    """Regression (T, 8) at token cells (T, 2) -> boxes (T, 7) [x, y, z, l, w, h, heading]."""
+    v = grid.voxel_size
+    x = grid.x_min + (coords[:, 1].to(reg.dtype) + 0.5 + reg[:, 0]) * v
+    y = grid.y_min + (coords[:, 0].to(reg.dtype) + 0.5 + reg[:, 1]) * v
+    size = torch.exp(reg[:, 3:6].clamp(-5.0, 4.0))
+    heading = torch.atan2(reg[:, 6], reg[:, 7])
+    return torch.stack([x, y, reg[:, 2], size[:, 0], size[:, 1], size[:, 2], heading], dim=1)
+
+
+def local_maxima(scores: Tensor, coords: Tensor, index: Tensor, shape: tuple[int, int]) -> Tensor:
+    """(T, C) bool: a token's class score is >= that of each of its 8 grid neighbours present."""
+    dr = torch.tensor([-1, -1, -1, 0, 0, 1, 1, 1], device=scores.device)
+    dc = torch.tensor([-1, 0, 1, -1, 1, -1, 0, 1], device=scores.device)
+    neighbours = lookup(index, coords[:, 0:1] + dr, coords[:, 1:2] + dc, shape)  # (T, 8)
+    neighbour_scores = pad_rows(scores)[neighbours]  # (T, 8, C)
+    return scores >= neighbour_scores.amax(dim=1)
+
+
+def top_boxes(grid: Grid, heat_logits: Tensor, reg: Tensor, coords: Tensor, valid: Tensor, index: Tensor,
+              min_score: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,)."""
+    m = grid.max_boxes
+    classes = heat_logits.shape[1]
+    scores = torch.where(valid[:, None], torch.sigmoid(heat_logits), torch.zeros_like(heat_logits))
+    peak = local_maxima(scores, coords, index, (grid.rows, grid.cols))
+    flat = torch.where(peak, scores, torch.zeros_like(scores)).reshape(-1)
+    top, idx = torch.topk(flat, m)
+    token = idx // classes
+    keep = top > min_score
+    boxes = decode_boxes(grid, coords[token], reg[token])
+    boxes = torch.where(keep[:, None], boxes, torch.zeros_like(boxes))
+    labels = torch.where(keep, idx % classes, torch.zeros_like(idx)).to(torch.int32)
+    return boxes, torch.where(keep, top, torch.zeros_like(top)), labels, keep
+
+
+def next_state(features: Tensor, coords: Tensor, valid: Tensor, seg_logits: Tensor, k: int,
+               threshold: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The next history: the K most confident foreground tokens' late-stage features and cells."""
+    fg = torch.where(valid, torch.sigmoid(seg_logits), torch.full_like(seg_logits, -1.0))
+    top, idx = torch.topk(fg, k)
+    keep = top > threshold
+    feats = torch.where(keep[:, None], features[idx], torch.zeros_like(features[idx]))
+    cells = torch.where(keep[:, None], coords[idx], torch.zeros_like(coords[idx]))
+    return feats, cells.to(torch.int32), keep

@@ -1,0 +1,104 @@
+"""LEF: Late-to-Early temporal fusion for LiDAR 3D detection (He et al., IROS 2023), one frame per call.
+
+Data flow of `forward` (paper sections in brackets):
+  pillars -> PillarFeatureNet [III-B] -> union with the calibrated history [III-C] -> history fusion
+  (2d -> d with tau(dt), eq. 1) -> window attention fusion [III-D] -> SWFormer backbone [III-B]
+  -> foreground segmentation + CenterPoint head -> boxes and the next history state [III-B].
+The fusion variants (config.fusion) move or remove the history: none (single frame), early_to_early
+(stacked points with a time-lag channel, no history), late_to_late (history joined after the backbone).
+"""
+
+from __future__ import annotations
+
+import torch
+from lef_runtime import contract as c
+from torch import Tensor, nn
+
+from .attention import WindowAttentionLayer
+from .backbone import Backbone
+from .calibration import HistoryFusion, inverse_calibrate
+from .config import ModelConfig
+from .heads import Heads, next_state, top_boxes
+from .pillar_net import PillarFeatureNet
+
+
+class FusionStage(nn.Module):
+    """History fusion: join calibrated history and tau(dt) (2d -> d), then one window attention layer
+    (self: keys are the fused union tokens; cross: the history tokens; mix: both)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        d = cfg.d_model
+        self.join = HistoryFusion(d, cfg.time_dim)
+        self.memory = nn.Linear(d + cfg.time_dim, d) if cfg.attention != "self" else None
+        self.attention = WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
+        self.set_size = cfg.set_size
+
+    def forward(self, x: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, level) -> Tensor:
+        fused, has = self.join(x, history, hist_index, dt)
+        fused = torch.where(level.valid[:, None], fused, torch.zeros_like(fused))
+        memory = None
+        if self.memory is not None:
+            h, _ = self.join.history_tokens(history, hist_index, dt)
+            memory = self.memory(h)
+        slot, n_sets, pos = level.partitions[0]
+        return self.attention(fused, level.valid, pos, slot, n_sets, self.set_size, memory, has)
+
+
+class LEF(nn.Module):
+    """The per-frame detector. `step(inputs) -> outputs` keyed by the contract names (fixed shapes)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.pillars = PillarFeatureNet(cfg.grid, cfg.pfn_dim)
+        self.embed = nn.Linear(cfg.pfn_dim, d)
+        self.fusion = FusionStage(cfg) if cfg.fusion in ("late_to_early", "late_to_late") else None
+        self.backbone = Backbone(cfg)
+        self.heads = Heads(d, len(cfg.grid.class_names))
+
+    def forward(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval)."""
+        cfg, g = self.cfg, self.cfg.grid
+        num_points = inputs[c.NUM_POINTS].to(torch.int64)
+        pillar_coords = inputs[c.PILLAR_COORDS].to(torch.int64).clamp(min=0)
+        pillar_coords = torch.minimum(pillar_coords, torch.tensor([g.rows - 1, g.cols - 1]))
+        pillar_valid = num_points > 0
+        history_valid = inputs[c.HISTORY_VALID].to(torch.bool)
+        if self.fusion is None:  # single frame and stacking ignore the history state
+            history_valid = torch.zeros_like(history_valid)
+        history_coords = inputs[c.HISTORY_COORDS].to(torch.int64)
+        history_valid = history_valid & (history_coords[:, 0] >= 0) & (history_coords[:, 0] < g.rows) \
+            & (history_coords[:, 1] >= 0) & (history_coords[:, 1] < g.cols)
+        history = torch.where(history_valid[:, None], inputs[c.HISTORY_FEATURES],
+                              torch.zeros_like(inputs[c.HISTORY_FEATURES]))  # (K, d), no NaN from padding
+        dt = inputs[c.DT]
+
+        pillar_x = self.embed(self.pillars(inputs[c.POINTS], num_points, pillar_coords))  # (P, d)
+        coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
+                                                      history_valid, inputs[c.PREV_FROM_CUR])
+        x = torch.cat([pillar_x, pillar_x.new_zeros(g.history_size, cfg.d_model)])  # (T, d)
+        x = torch.where(valid[:, None], x, torch.zeros_like(x))
+        levels = self.backbone.levels(coords, valid)
+        if cfg.fusion == "late_to_early":
+            x = self.fusion(x, history, hist_index, dt, levels[0])
+        x = self.backbone(x, levels)  # (T, d) late-stage features
+        if cfg.fusion == "late_to_late":
+            x = self.fusion(x, history, hist_index, dt, levels[0])
+
+        seg, heat, reg = self.heads(x)
+        boxes, scores, labels, box_valid = top_boxes(g, heat, reg, coords, valid, levels[0].index,
+                                                     cfg.min_box_score)
+        feats, cells, keep = next_state(x, coords, valid, seg, g.history_size, cfg.foreground_threshold)
+        return {
+            c.BOXES: boxes, c.SCORES: scores, c.LABELS: labels, c.BOX_VALID: box_valid,
+            c.NEXT_HISTORY_FEATURES: feats, c.NEXT_HISTORY_COORDS: cells, c.NEXT_HISTORY_VALID: keep,
+            "token_coords": coords, "token_valid": valid, "seg_logits": seg, "heat_logits": heat,
+            "regression": reg,
+        }
+
+    def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The per-frame graph: contract inputs -> contract outputs (DESIGN section 3)."""
+        out = self.forward(inputs)
+        return {name: out[name] for name in c.OUTPUT_NAMES}

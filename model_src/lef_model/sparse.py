@@ -1,0 +1,114 @@
+"""Export-clean operations on padded sparse token sets.
+
+A token set is (features (T, C), coords (T, 2) int64 row/col, valid (T,) bool) on a grid of
+(rows, cols) cells. Every function keeps fixed shapes; where a lookup finds nothing it returns the
+index T, which points at a zero row appended by `pad_rows`. Dense maps hold integer indices only.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def cell_ids(coords: Tensor, valid: Tensor, cols: int, n_cells: int) -> Tensor:
+    """(T,) flat cell index row * cols + col; invalid tokens get the trash cell n_cells."""
+    return torch.where(valid, coords[:, 0] * cols + coords[:, 1], torch.full_like(coords[:, 0], n_cells))
+
+
+def index_map(ids: Tensor, n_cells: int) -> Tensor:
+    """Dense (n_cells + 2,) map cell -> token index, T where empty.
+
+    Valid ids must be unique. Slot n_cells is the trash cell invalid tokens write to; both trailing
+    slots are reset to T, so lookups of the trash cell or of `n_cells + 1` (out of range) find nothing.
+    """
+    t = ids.shape[0]
+    empty = torch.full((n_cells + 2,), t, dtype=torch.int64, device=ids.device)
+    written = empty.scatter(0, ids, torch.arange(t, device=ids.device))
+    return torch.cat([written[:n_cells], empty[n_cells:]])
+
+
+def lookup(index: Tensor, rows: Tensor, cols: Tensor, shape: tuple[int, int]) -> Tensor:
+    """Token index at integer cells (any shape); cells outside the grid find nothing."""
+    h, w = shape
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    flat = torch.where(inside, rows * w + cols, torch.full_like(rows, h * w + 1))
+    return index[flat]
+
+
+def pad_rows(x: Tensor) -> Tensor:
+    """(T, C) -> (T + 1, C) with a zero row at index T, for lookups that find nothing."""
+    return torch.cat([x, x.new_zeros(1, x.shape[1])])
+
+
+def select_cells(priority: Tensor, capacity: int) -> Tensor:
+    """Indices of the `capacity` highest-priority cells, ties broken by lower cell index first.
+
+    `priority` (n,) holds small non-negative integers (as float); 0 means "not wanted".
+    """
+    n = priority.shape[0]
+    tie = (n - torch.arange(n, device=priority.device)).to(torch.float32) / (n + 1)
+    _, idx = torch.topk(priority + tie, capacity)
+    return idx
+
+
+def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int], capacity: int
+                     ) -> tuple[Tensor, Tensor]:
+    """Coarse (stride x2) cells holding at least one valid token: coords (capacity, 2), valid.
+
+    Cells with more valid children are kept first when they exceed the capacity.
+    """
+    ch, cw = (fine_shape[0] + 1) // 2, (fine_shape[1] + 1) // 2
+    n = ch * cw
+    coarse = cell_ids(coords // 2, valid, cw, n)
+    counts = torch.zeros(n + 1, device=coords.device).scatter_add(0, coarse, valid.to(torch.float32))
+    counts = counts[:n]
+    idx = select_cells(counts, min(capacity, n))
+    keep = counts[idx] > 0
+    out = torch.stack([idx // cw, idx % cw], dim=1)
+    if capacity > n:  # a tiny grid: pad to the capacity with invalid slots
+        pad = capacity - n
+        out = torch.cat([out, out.new_zeros(pad, 2)])
+        keep = torch.cat([keep, keep.new_zeros(pad)])
+    return out, keep
+
+
+def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,
+                 set_size: int) -> tuple[Tensor, int]:
+    """Assign tokens to attention sets: windows of window x window cells, shifted by `shift` cells.
+
+    Tokens are sorted by window, then row-major inside it; a window of n tokens fills
+    ceil(n / set_size) consecutive sets of `set_size` slots. Returns each token's slot (T,) in
+    [0, n_sets * set_size) and n_sets; invalid tokens get the trash slot n_sets * set_size (the first
+    slot of an extra set). n_sets is the worst case, so no valid token ever overflows.
+    """
+    t = coords.shape[0]
+    win_rows = (shape[0] + shift + window - 1) // window
+    win_cols = (shape[1] + shift + window - 1) // window
+    n_windows = win_rows * win_cols
+    n_sets = min(-(-t // set_size) + n_windows, t)
+    r, c = coords[:, 0] + shift, coords[:, 1] + shift
+    win = torch.where(valid, (r // window) * win_cols + c // window, torch.full_like(r, n_windows))
+    key = win * (window * window) + (r % window) * window + c % window
+    order = torch.argsort(key)
+    sorted_win = win[order]
+    counts = torch.zeros(n_windows + 1, dtype=torch.int64, device=coords.device)
+    counts = counts.scatter_add(0, win, torch.ones_like(win))
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(t, device=coords.device) - starts[sorted_win]
+    sets = (counts + set_size - 1) // set_size
+    set_starts = torch.cumsum(sets, 0) - sets
+    slot_sorted = (set_starts[sorted_win] + rank // set_size) * set_size + rank % set_size
+    slot = torch.empty_like(slot_sorted).scatter(0, order, slot_sorted)
+    trash = n_sets * set_size
+    slot = torch.where(valid & (slot < trash), slot, torch.full_like(slot, trash))
+    return slot, n_sets
+
+
+def sinusoid(x: Tensor, dim: int, max_period: float) -> Tensor:
+    """(...,) -> (..., dim) sin/cos of x at angular frequencies geometric from 1 to 1 / max_period."""
+    half = dim // 2
+    freqs = torch.exp(-torch.arange(half, device=x.device, dtype=torch.float32)
+                      * (torch.log(torch.tensor(max_period)) / max(half - 1, 1)))
+    angles = x.to(torch.float32)[..., None] * freqs
+    return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)

@@ -1,0 +1,156 @@
+"""Training: recurrent unroll with stop-gradient, stochastic-length FrameDrop, AdamW with warm-up and
+cosine decay, checkpoints that carry their config and resume, `torchrun` data parallel (gloo / NCCL)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from lef_runtime import contract as c
+from tqdm import tqdm
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import ModelConfig
+from .data import SequenceSampler, frame_drop
+from .losses import detection_loss
+from .model import LEF
+from .targets import build_targets
+
+TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; validation uses seeds below it
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    steps: int = 4000  # optimiser steps
+    accumulate: int = 2  # samples per optimiser step (per process)
+    lr: float = 1e-3  # peak learning rate
+    weight_decay: float = 0.01
+    warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
+    max_history: int = 3  # FrameDrop: each sample unrolls 0..max_history earlier frames
+    history_window: int = 6  # ... drawn from this many frames before the target
+    frames_per_sequence: int = 30  # frames simulated per training sequence
+    samples_per_sequence: int = 12  # samples drawn from one sequence before the next is simulated
+    seed: int = 0  # offsets the training sequence seeds and the sampling RNG
+    threads: int = 2  # torch intra-op threads per process
+    checkpoint_every: int = 50  # optimiser steps between checkpoints
+    time_budget_min: float = 0.0  # stop early (with a checkpoint) after this many minutes; 0 = no limit
+
+    @classmethod
+    def from_dict(cls, values: dict) -> TrainConfig:
+        values = dict(values)
+        values["model"] = ModelConfig.from_dict(values["model"])
+        return cls(**values)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    progress = min((step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1), 1.0)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def unroll(model: LEF, passes, grid) -> tuple[dict, object]:
+    """Run the passes in order, feeding the state back; gradients only through the last pass."""
+    state = {k: torch.from_numpy(v) for k, v in grid.empty_state().items()}
+    for i, p in enumerate(passes):
+        inputs = {k: torch.from_numpy(v) for k, v in p.inputs.items()} | state
+        last = i == len(passes) - 1
+        with torch.set_grad_enabled(last and model.training):
+            out = model(inputs)
+        state = {inp: out[o].detach() for o, inp in c.STATE_FEEDBACK.items()}  # stop-gradient
+    return out, passes[-1]
+
+
+def _distributed() -> tuple[int, int]:
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
+    """Train into out_dir (checkpoint `last.pt`, `log.jsonl`); resume from `last.pt` if present."""
+    out_dir = Path(out_dir)
+    rank, world = _distributed()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    model = LEF(cfg.model)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step = 0
+    ckpt_path = out_dir / "last.pt"
+    if resume and ckpt_path.exists():
+        model, ckpt = load_checkpoint(ckpt_path)
+        if ckpt["model_config"] != cfg.model.to_dict():
+            raise ValueError(f"{ckpt_path} holds another model config; train into a new folder")
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        opt.load_state_dict(ckpt["optimizer"])
+        step = ckpt["step"]
+    model.train()
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "train_config.json").write_text(json.dumps(_as_dict(cfg), indent=2))
+    grid = cfg.model.grid
+    start = time.monotonic()
+    bar = tqdm(total=cfg.steps, initial=step, disable=rank != 0, desc="train", unit="step")
+    sampler, sampler_id = None, -1
+    while step < cfg.steps:
+        opt.zero_grad(set_to_none=True)
+        totals: dict[str, float] = {}
+        for micro in range(cfg.accumulate):
+            sample = (step * cfg.accumulate + micro) * world + rank  # global sample index
+            seq = sample // cfg.samples_per_sequence
+            if seq != sampler_id:
+                seq_seed = TRAIN_SEED_BASE + cfg.seed * 100_000 + seq
+                sampler, sampler_id = SequenceSampler(seq_seed, cfg.frames_per_sequence, cfg.model), seq
+            rng = np.random.default_rng([cfg.seed, sample])
+            target = int(rng.integers(cfg.history_window, cfg.frames_per_sequence))
+            indices = frame_drop(rng, target, cfg.max_history, cfg.history_window)
+            out, last = unroll(net, sampler.passes(indices), grid)
+            targets = build_targets(grid, out["token_coords"], out["token_valid"],
+                                    torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
+                                    cfg.model.center_sigma_min)
+            losses = detection_loss(out, targets)
+            (losses["loss"] / cfg.accumulate).backward()
+            for k, v in losses.items():
+                totals[k] = totals.get(k, 0.0) + float(v) / cfg.accumulate
+        lr = learning_rate(cfg, step)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{totals['loss']:.3f}", seg=f"{totals['seg']:.3f}",
+                        center=f"{totals['center']:.3f}", box=f"{totals['box']:.3f}")
+        out_of_time = cfg.time_budget_min > 0 and time.monotonic() - start > cfg.time_budget_min * 60
+        if world > 1:  # every process stops at the same step
+            flag = torch.tensor([float(out_of_time)])
+            dist.broadcast(flag, 0)
+            out_of_time = bool(flag.item())
+        if rank == 0:
+            with open(out_dir / "log.jsonl", "a") as log:
+                log.write(json.dumps({"step": step, "lr": lr, **totals,
+                                      "elapsed_s": round(time.monotonic() - start, 1)}) + "\n")
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
+                save_checkpoint(ckpt_path, model, train_config=_as_dict(cfg), optimizer=opt.state_dict(),
+                                step=step)
+        if out_of_time:
+            break
+    bar.close()
+    if world > 1:
+        dist.barrier()
+    return ckpt_path
+
+
+def _as_dict(cfg: TrainConfig) -> dict:
+    return json.loads(json.dumps(asdict(cfg)))

@@ -1,0 +1,72 @@
+"""Window grouping and masked set attention against a naive per-window loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lef_model.attention import set_attention
+from lef_model.sparse import window_slots
+
+
+def _naive(q, k, v, coords, valid, window, shift, set_size, heads):
+    """Loop over windows; inside one, tokens in row-major order split into sets of set_size."""
+    t, d = q.shape
+    dh = d // heads
+    out = torch.zeros(t, d)
+    r, c = coords[:, 0] + shift, coords[:, 1] + shift
+    windows = {}
+    for i in range(t):
+        if valid[i]:
+            windows.setdefault((int(r[i]) // window, int(c[i]) // window), []).append(i)
+    for members in windows.values():
+        members.sort(key=lambda i: (int(r[i]) % window, int(c[i]) % window))
+        for s in range(0, len(members), set_size):
+            idx = torch.tensor(members[s:s + set_size])
+            for h in range(heads):
+                sl = slice(h * dh, (h + 1) * dh)
+                att = torch.softmax(q[idx, sl] @ k[idx, sl].T / dh**0.5, dim=-1)
+                out[idx, sl] = att @ v[idx, sl]
+    return out
+
+
+@pytest.mark.parametrize("shift,set_size", [(0, 100), (5, 100), (0, 7), (5, 16)])
+def test_set_attention_equals_a_naive_per_window_loop(shift, set_size):
+    """Sparse tokens in 10 x 10 windows (regular and shifted, whole or split into sets) match the loop."""
+    rng = np.random.default_rng(shift + set_size)
+    shape, t, d, heads = (37, 43), 400, 16, 2
+    cells = rng.choice(shape[0] * shape[1], 300, replace=False)
+    coords = np.zeros((t, 2), np.int64)
+    coords[:300] = np.stack([cells // shape[1], cells % shape[1]], 1)
+    coords[300:] = rng.integers(0, 30, (100, 2))  # padded slots with garbage coordinates
+    valid = np.zeros(t, bool)
+    valid[:300] = True
+    perm = rng.permutation(t)
+    coords, valid = torch.from_numpy(coords[perm]), torch.from_numpy(valid[perm])
+    q, k, v = (torch.from_numpy(rng.normal(size=(t, d)).astype(np.float32)) for _ in range(3))
+    slot, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
+    got = set_attention(q, [(k, v, valid)], slot, n_sets, set_size, heads)
+    want = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
+    assert torch.allclose(got[valid], want[valid], atol=1e-5)
+
+
+def test_every_valid_token_gets_its_own_slot_even_when_windows_are_full():
+    """A fully occupied grid still fits: slots of valid tokens are unique and below the trash slot."""
+    shape = (30, 30)
+    rows, cols = np.meshgrid(np.arange(30), np.arange(30), indexing="ij")
+    coords = torch.from_numpy(np.stack([rows.ravel(), cols.ravel()], 1))
+    valid = torch.ones(900, dtype=torch.bool)
+    for shift in (0, 5):
+        slot, n_sets = window_slots(coords, valid, shape, 10, shift, 32)
+        assert len(torch.unique(slot)) == 900
+        assert int(slot.max()) < n_sets * 32
+
+
+def test_query_without_valid_keys_gets_zero():
+    """Masking by key validity: a set whose keys are all invalid returns zeros, not NaN."""
+    coords = torch.tensor([[0, 0], [0, 1]])
+    valid = torch.tensor([True, True])
+    slot, n_sets = window_slots(coords, valid, (10, 10), 10, 0, 4)
+    q = torch.ones(2, 4)
+    out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, n_sets, 4, 1)
+    assert torch.equal(out, torch.zeros(2, 4))

@@ -1,0 +1,114 @@
+"""The PyTorch reference: contract outputs, padding invariance, variants, training signal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lef_model import LEF
+from lef_model.losses import detection_loss
+from lef_model.targets import build_targets
+from lef_runtime import contract as c
+from model_fixtures import frame_inputs, random_points, small_config
+
+
+def _model(cfg, seed: int = 0) -> LEF:
+    torch.manual_seed(seed)
+    return LEF(cfg).eval()
+
+
+def _state(out: dict) -> dict[str, np.ndarray]:
+    return {inp: out[o].detach().numpy() for o, inp in c.STATE_FEEDBACK.items()}
+
+
+def test_step_outputs_have_contract_names_shapes_and_dtypes_and_are_deterministic():
+    """step() returns exactly the contract outputs with their shapes and dtypes, the same twice."""
+    cfg = small_config()
+    model = _model(cfg)
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(0), 3000))
+    with torch.no_grad():
+        a, b = model.step(inputs), model.step(inputs)
+    specs = cfg.grid.output_specs()
+    assert tuple(a) == c.OUTPUT_NAMES
+    for name, (shape, dtype) in specs.items():
+        assert tuple(a[name].shape) == shape, name
+        assert a[name].numpy().dtype == dtype, name
+        assert torch.equal(a[name], b[name]), name
+
+
+def test_garbage_in_padded_points_pillars_and_history_changes_no_output():
+    """NaN and random values in padded point, pillar and history slots leave every output unchanged."""
+    cfg = small_config()
+    model = _model(cfg)
+    rng = np.random.default_rng(1)
+    first = frame_inputs(cfg, random_points(rng, 2000))
+    with torch.no_grad():
+        state = _state(model.step(first))  # an untrained model keeps few tokens: add some
+    state[c.HISTORY_VALID][:20] = True
+    state[c.HISTORY_COORDS][:20] = rng.integers(0, cfg.grid.rows, (20, 2))
+    state[c.HISTORY_COORDS][:20, 0] = np.arange(20)  # distinct cells
+    state[c.HISTORY_FEATURES][:20] = rng.normal(size=(20, cfg.d_model))
+    clean = frame_inputs(cfg, random_points(rng, 200), state, dt=0.1)
+    dirty = {k: v.clone() for k, v in clean.items()}
+    pts, n = dirty[c.POINTS], dirty[c.NUM_POINTS]
+    slots = torch.arange(pts.shape[1])[None, :] >= n[:, None]
+    pts[slots] = float("nan")
+    pad = n == 0
+    assert pad.any(), "the test needs padded pillars"
+    dirty[c.PILLAR_COORDS][pad] = torch.from_numpy(rng.integers(-5, 60, (int(pad.sum()), 2)).astype(np.int32))
+    hist_pad = ~dirty[c.HISTORY_VALID]
+    dirty[c.HISTORY_FEATURES][hist_pad] = float("nan")
+    dirty[c.HISTORY_COORDS][hist_pad] = torch.from_numpy(
+        rng.integers(0, cfg.grid.rows, (int(hist_pad.sum()), 2)).astype(np.int32))
+    with torch.no_grad():
+        a, b = model.step(clean), model.step(dirty)
+    for name in c.OUTPUT_NAMES:
+        assert torch.equal(a[name], b[name]), name
+
+
+@pytest.mark.parametrize("fusion,attention", [("late_to_early", "self"), ("late_to_early", "cross"),
+                                              ("late_to_early", "mix"), ("none", "self"),
+                                              ("early_to_early", "self"), ("late_to_late", "self")])
+def test_every_fusion_and_attention_variant_runs_forward_and_backward(fusion, attention):
+    """Each variant gives finite outputs and a finite gradient on every parameter it uses."""
+    cfg = small_config(fusion, attention=attention)
+    model = LEF(cfg).train()
+    rng = np.random.default_rng(2)
+    feats = 5 if fusion == "early_to_early" else 4
+    with torch.no_grad():
+        state = _state(model(frame_inputs(cfg, random_points(rng, 2000, features=feats))))
+    state[c.HISTORY_VALID][:10] = True
+    state[c.HISTORY_COORDS][:10] = np.stack([np.arange(10) + 5, np.arange(10) + 5], 1)
+    out = model(frame_inputs(cfg, random_points(rng, 2000, features=feats), state, dt=0.1))
+    boxes = torch.tensor([[0.0, 0.0, 0.8, 4.0, 2.0, 1.6, 0.3]])
+    targets = build_targets(cfg.grid, out["token_coords"], out["token_valid"], boxes, torch.tensor([0]), 0.32)
+    loss = detection_loss(out, targets)["loss"]
+    loss.backward()
+    assert torch.isfinite(loss)
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_a_few_optimisation_steps_on_one_sample_lower_the_loss():
+    """AdamW on one fixed two-frame sample reduces the detection loss."""
+    cfg = small_config()
+    torch.manual_seed(0)
+    model = LEF(cfg).train()
+    rng = np.random.default_rng(3)
+    box = np.array([[1.0, -0.5, 0.8, 4.2, 1.9, 1.6, 0.4]], np.float32)
+    pts = random_points(rng, 1500)
+    car = np.concatenate([rng.uniform(-1.0, 3.0, (400, 1)), rng.uniform(-1.4, 0.4, (400, 1)),
+                          rng.uniform(0.0, 1.6, (400, 1)), np.full((400, 1), 0.6)], 1).astype(np.float32)
+    inputs = frame_inputs(cfg, np.concatenate([pts, car]))
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(12):
+        out = model(inputs)
+        targets = build_targets(cfg.grid, out["token_coords"], out["token_valid"], torch.from_numpy(box),
+                                torch.tensor([0]), 0.32)
+        loss = detection_loss(out, targets)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.7 * losses[0], losses
