@@ -1,0 +1,532 @@
+"""MCAP recordings (ROS2, ROS1, Foxglove protobuf) to vehicle-frame frames with poses.
+
+Reading streams the file record by record (no seeks, no summary needed), so a file cut while it was
+being written yields every message before the cut. `McapRecording` reads the file twice: once when
+opened (topics, /tf, /tf_static and odometry into a `TransformTree`), once per `frames()` pass (the
+clouds). Poses are looked up at each cloud's stamp, interpolated between the transform samples
+around it: linear in translation, slerp in rotation.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from io import BytesIO
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+from scipy.spatial.transform import Rotation
+
+from ..errors import (
+    LefError,
+    PointDataError,
+    TopicNotFoundError,
+    TruncatedRecordingError,
+    UnsupportedRecordingError,
+)
+from ..geometry import transform_points
+from .pointcloud2 import decode_pointcloud2, unpack_points
+from .readers import ReadReport, RecordedFrame, height_extrinsic
+
+MAGIC = b"\x89MCAP0\r\n"
+# Schema name -> what the reader does with its messages.
+SCHEMA_KINDS = {
+    "sensor_msgs/msg/PointCloud2": "cloud", "sensor_msgs/PointCloud2": "cloud",
+    "foxglove.PointCloud": "cloud",
+    "tf2_msgs/msg/TFMessage": "tf", "tf2_msgs/TFMessage": "tf", "tf/tfMessage": "tf",
+    "foxglove.FrameTransform": "tf", "foxglove.FrameTransforms": "tf",
+    "nav_msgs/msg/Odometry": "odometry", "nav_msgs/Odometry": "odometry",
+}
+FORMATS = {"ros2msg": "ros2-mcap", "ros1msg": "ros1-mcap", "protobuf": "foxglove-mcap"}
+STATIC_TOPICS = ("/tf_static", "tf_static")
+VEHICLE_FRAME = "base_link"
+WORLD_FRAMES = ("world", "map", "odom", "earth")
+HOLD_LIMIT = 0.1  # seconds a lookup may lie before the first / after the last sample of a track (held)
+# foxglove.PackedElementField.NumericType -> numpy base type.
+FOXGLOVE_TYPES = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4", 8: "f8"}
+
+
+class Skipped(NamedTuple):
+    """A stretch of the file that could not be read (a corrupt chunk); reading goes on after it."""
+
+    reason: str
+
+
+def iter_records(path: Path) -> Iterator[Schema | Channel | Message | Skipped]:
+    """Schema, Channel and Message records of an MCAP file in file order, chunks unpacked, up to the footer.
+
+    Streams (reads each record once, never seeks). Raises UnsupportedRecordingError (before the first
+    record) when the file does not start with the MCAP magic, TruncatedRecordingError where the file
+    ends before its footer: every record before the cut has been yielded by then. A chunk that cannot
+    be unpacked (corrupt, unknown compression) is yielded as `Skipped`.
+    """
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            raise UnsupportedRecordingError(str(path), "not an MCAP file (bad magic)")
+        offset = len(MAGIC)
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                raise TruncatedRecordingError(str(path), offset + len(head), "before the footer")
+            opcode, length = struct.unpack("<BQ", head)
+            body = f.read(length)
+            if len(body) < length:
+                where = f"inside a {_opcode_name(opcode)} record of {length} bytes starting at byte {offset}"
+                raise TruncatedRecordingError(str(path), offset + 9 + len(body), where)
+            offset += 9 + length
+            if opcode == Opcode.FOOTER:
+                tail = f.read(len(MAGIC))
+                if tail != MAGIC:
+                    raise TruncatedRecordingError(str(path), offset + len(tail), "inside the closing magic")
+                return
+            if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK):
+                yield from _parse(opcode, body)
+
+
+def _opcode_name(opcode: int) -> str:
+    try:
+        return Opcode(opcode).name
+    except ValueError:
+        return f"opcode {opcode}"
+
+
+def _parse(opcode: int, body: bytes) -> Iterator[Schema | Channel | Message | Skipped]:
+    stream = ReadDataStream(BytesIO(body))
+    try:
+        if opcode == Opcode.SCHEMA:
+            yield Schema.read(stream)
+        elif opcode == Opcode.CHANNEL:
+            yield Channel.read(stream)
+        elif opcode == Opcode.MESSAGE:
+            yield Message.read(stream, len(body))
+        else:
+            yield from breakup_chunk(Chunk.read(stream))
+    except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct, zstd, lz4 or mcap; counted
+        yield Skipped(f"unreadable {Opcode(opcode).name.lower()} record ({type(error).__name__})")
+
+
+class Decoders:
+    """Message decoders per channel, from the ROS2, ROS1 and protobuf decoder factories."""
+
+    def __init__(self) -> None:
+        self._factories = (Ros2DecoderFactory(), Ros1DecoderFactory(), ProtobufDecoderFactory())
+        self._by_channel: dict[int, Callable[[bytes], Any]] = {}
+
+    def decode(self, channel: Channel, schema: Schema | None, data: bytes) -> Any:
+        """The decoded message; raises LookupError where no factory speaks the channel's encoding."""
+        decoder = self._by_channel.get(channel.id)
+        if decoder is None:
+            decoder = next((d for f in self._factories
+                            if (d := f.decoder_for(channel.message_encoding, schema)) is not None), None)
+            if decoder is None:
+                raise LookupError(f"no decoder for encoding {channel.message_encoding!r}")
+            self._by_channel[channel.id] = decoder
+        return decoder(data)
+
+
+def iter_messages(path: Path, topics: set[str] | None,
+                  ) -> Iterator[tuple[Channel, Schema | None, Message] | Skipped]:
+    """(channel, schema, message) of the given topics (all where None) in file order, or `Skipped`.
+
+    Raises as `iter_records` does.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for record in iter_records(path):
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            channel = channels.get(record.channel_id)
+            if channel is None:
+                yield Skipped(f"message on unknown channel {record.channel_id}")
+            elif topics is None or channel.topic in topics:
+                yield channel, schemas.get(channel.schema_id), record
+        else:
+            yield record
+
+
+def stamp_seconds(stamp: Any) -> float:
+    """Seconds of a ROS2 (sec, nanosec), ROS1 (secs, nsecs) or protobuf (seconds, nanos) time stamp."""
+    for whole, part in (("sec", "nanosec"), ("secs", "nsecs"), ("seconds", "nanos")):
+        if hasattr(stamp, whole):
+            return getattr(stamp, whole) + getattr(stamp, part) * 1e-9
+    raise TypeError(f"not a time stamp: {type(stamp).__name__}")
+
+
+def _frame_name(frame_id: str) -> str:
+    return frame_id.lstrip("/")
+
+
+def rigid(translation: Any, rotation: Any) -> np.ndarray:
+    """4x4 from objects with x, y, z (translation) and x, y, z, w (unit quaternion; all-zero = identity)."""
+    quat = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
+    matrix = np.eye(4)
+    if np.linalg.norm(quat) > 0:
+        matrix[:3, :3] = Rotation.from_quat(quat).as_matrix()
+    matrix[:3, 3] = [translation.x, translation.y, translation.z]
+    return matrix
+
+
+@dataclass(frozen=True)
+class TransformSample:
+    """One stamped parent_from_child transform (the child frame's pose in its parent)."""
+
+    parent: str
+    child: str
+    time: float  # seconds
+    matrix: np.ndarray  # (4, 4) float64
+
+
+def transform_samples(kind: str, msg: Any, log_time: float) -> list[TransformSample]:
+    """The transforms of a decoded TF message (ROS TFMessage, foxglove FrameTransform(s)) or odometry.
+
+    A zero stamp falls back to the log time; odometry without child_frame_id is taken as base_link.
+    """
+    def when(stamp: Any) -> float:
+        return stamp_seconds(stamp) or log_time
+
+    if kind == "odometry":
+        pose = msg.pose.pose
+        child = _frame_name(msg.child_frame_id) or VEHICLE_FRAME
+        return [TransformSample(_frame_name(msg.header.frame_id), child, when(msg.header.stamp),
+                                rigid(pose.position, pose.orientation))]
+    out = []
+    for tr in (msg.transforms if hasattr(msg, "transforms") else [msg]):
+        if hasattr(tr, "transform"):  # geometry_msgs/TransformStamped
+            matrix = rigid(tr.transform.translation, tr.transform.rotation)
+            out.append(TransformSample(_frame_name(tr.header.frame_id), _frame_name(tr.child_frame_id),
+                                       when(tr.header.stamp), matrix))
+        else:  # foxglove.FrameTransform
+            out.append(TransformSample(_frame_name(tr.parent_frame_id), _frame_name(tr.child_frame_id),
+                                       when(tr.timestamp), rigid(tr.translation, tr.rotation)))
+    return out
+
+
+class Track:
+    """The samples of one moving parent_from_child transform, looked up at any time inside them."""
+
+    def __init__(self, parent: str, samples: list[TransformSample]) -> None:
+        samples = sorted(samples, key=lambda s: s.time)
+        self.parent = parent
+        self.times = np.array([s.time for s in samples])  # (T,)
+        self.translations = np.array([s.matrix[:3, 3] for s in samples])  # (T, 3)
+        self.rotations = Rotation.from_matrix(np.array([s.matrix[:3, :3] for s in samples]))  # T
+
+    def at(self, t: float) -> np.ndarray | None:
+        """4x4 at time t: linear in translation, slerp in rotation between the samples around t.
+
+        Before the first / after the last sample the end sample is held for HOLD_LIMIT seconds; further
+        out there is no answer (None).
+        """
+        times = self.times
+        if t <= times[0] or t >= times[-1]:
+            end = 0 if t <= times[0] else len(times) - 1
+            if abs(t - times[end]) > HOLD_LIMIT:
+                return None
+            i, a = end, 0.0
+        else:
+            i = int(np.searchsorted(times, t, side="right"))  # times[i-1] <= t < times[i]
+            i, a = i - 1, (t - times[i - 1]) / (times[i] - times[i - 1])
+        matrix = np.eye(4)
+        r0 = self.rotations[i]
+        if a > 0:
+            step = (r0.inv() * self.rotations[i + 1]).as_rotvec()
+            matrix[:3, :3] = (r0 * Rotation.from_rotvec(a * step)).as_matrix()
+            matrix[:3, 3] = (1 - a) * self.translations[i] + a * self.translations[i + 1]
+        else:
+            matrix[:3, :3] = r0.as_matrix()
+            matrix[:3, 3] = self.translations[i]
+        return matrix
+
+
+class TransformTree:
+    """Frames linked child -> parent by static transforms (timeless) and moving tracks (stamped).
+
+    A child with a static parent ignores any moving samples for it.
+    """
+
+    def __init__(self, static: list[TransformSample], moving: list[TransformSample]) -> None:
+        self.static = {s.child: (s.parent, s.matrix) for s in static}  # the latest sample per child wins
+        by_child: dict[str, list[TransformSample]] = {}
+        for s in moving:
+            by_child.setdefault(s.child, []).append(s)
+        self.tracks = {child: Track(samples[0].parent, samples) for child, samples in by_child.items()}
+
+    @property
+    def frames(self) -> set[str]:
+        named = set(self.static) | set(self.tracks)
+        return named | {p for p, _ in self.static.values()} | {t.parent for t in self.tracks.values()}
+
+    def static_parent(self, frame: str) -> str | None:
+        return self.static[frame][0] if frame in self.static else None
+
+    def static_chain(self, child: str, ancestor: str) -> np.ndarray | None:
+        """4x4 ancestor_from_child through static transforms only; None where they do not link them."""
+        matrix, frame, seen = np.eye(4), child, {child}
+        while frame != ancestor:
+            if frame not in self.static:
+                return None
+            frame, step = self.static[frame]
+            if frame in seen:
+                return None
+            seen.add(frame)
+            matrix = step @ matrix
+        return matrix
+
+    def root(self, frame: str) -> str:
+        """The topmost ancestor of a frame (itself where it has no parent)."""
+        seen = {frame}
+        while (parent := self._parent(frame)) is not None and parent not in seen:
+            frame = parent
+            seen.add(frame)
+        return frame
+
+    def _parent(self, frame: str) -> str | None:
+        if frame in self.static:
+            return self.static[frame][0]
+        return self.tracks[frame].parent if frame in self.tracks else None
+
+    def world_from(self, frame: str, t: float) -> np.ndarray | None:
+        """4x4 root_from_frame at time t, the whole chain up to the root; None where the frame has no
+        parent or a moving link has no sample near t."""
+        if self._parent(frame) is None:
+            return None
+        matrix, seen = np.eye(4), {frame}
+        while (parent := self._parent(frame)) is not None and parent not in seen:
+            step = self.static[frame][1] if frame in self.static else self.tracks[frame].at(t)
+            if step is None:
+                return None
+            matrix = step @ matrix
+            frame = parent
+            seen.add(frame)
+        return matrix
+
+
+@dataclass(frozen=True)
+class Mount:
+    """How a cloud frame sits on the vehicle."""
+
+    vehicle_frame: str
+    sensor_to_vehicle: np.ndarray  # (4, 4) float64
+    source: str  # "given", "tf_static", "sensor_height", "identity"
+
+
+@dataclass
+class TopicInfo:
+    schema: str
+    encoding: str  # the schema encoding: ros2msg, ros1msg, protobuf
+    messages: int = 0
+
+
+class McapRecording:
+    """An MCAP file's clouds as `RecordedFrame`s; see `open_recording` for the arguments."""
+
+    def __init__(self, path: Path, *, points_topic: str | None, pose_topic: str | None,
+                 extrinsic: np.ndarray | None, sensor_height: float | None,
+                 pose_file: str | Path | None) -> None:
+        self.path = path
+        self._extrinsic = extrinsic
+        self._height = None if sensor_height is None else height_extrinsic(sensor_height)
+        self._opened = ReadReport()  # what opening skipped and warned; every frames() report starts from it
+        if pose_file is not None:
+            self._opened.warnings.append(f"pose_file {pose_file} ignored: MCAP poses come from the recording")
+        topics, samples, truncated = self._scan()
+        self.topics = topics
+        listing = {t: info.schema for t, info in topics.items()}
+        clouds = [t for t, info in topics.items() if SCHEMA_KINDS.get(info.schema) == "cloud"]
+        where = f" (the file is truncated: {truncated})" if truncated else ""
+        if points_topic is None and not clouds:
+            raise TopicNotFoundError(str(path), "point cloud topic" + where, listing)
+        if points_topic is not None and points_topic not in clouds:
+            raise TopicNotFoundError(str(path), f"point cloud topic {points_topic!r}" + where, listing)
+        self.points_topic = points_topic or clouds[0]
+        self.format = FORMATS.get(topics[self.points_topic].encoding, "mcap")
+        self.pose_topics = self._pose_topics(pose_topic, topics, listing)
+        static = [s for t in STATIC_TOPICS for s in samples.get(t, [])]
+        moving = self._moving_samples([s for t in self.pose_topics for s in samples.get(t, [])])
+        self.tree = TransformTree(static, moving)
+        self.report = self._fresh_report()
+
+    def _fresh_report(self) -> ReadReport:
+        return ReadReport(skipped=dict(self._opened.skipped), warnings=list(self._opened.warnings))
+
+    def _scan(self) -> tuple[dict[str, TopicInfo], dict[str, list[TransformSample]], str | None]:
+        """Topics with their message counts and the transform samples of every tf / odometry topic."""
+        topics: dict[str, TopicInfo] = {}
+        samples: dict[str, list[TransformSample]] = {}
+        decoders = Decoders()
+        try:
+            for item in iter_messages(self.path, None):
+                if isinstance(item, Skipped):
+                    continue  # counted again by the frames pass
+                channel, schema, message = item
+                info = topics.setdefault(channel.topic, TopicInfo(schema.name if schema else "",
+                                                                  schema.encoding if schema else ""))
+                info.messages += 1
+                kind = SCHEMA_KINDS.get(info.schema)
+                if kind not in ("tf", "odometry"):
+                    continue
+                try:
+                    msg = decoders.decode(channel, schema, message.data)
+                    found = transform_samples(kind, msg, message.log_time * 1e-9)
+                except Exception as error:  # noqa: BLE001 - decoders fail in many ways; counted, reading goes on
+                    reason = f"{channel.topic}: undecodable message ({type(error).__name__})"
+                    self._opened.skip(reason, str(error))
+                    continue
+                samples.setdefault(channel.topic, []).extend(found)
+        except TruncatedRecordingError as error:
+            return topics, samples, str(error)
+        return topics, samples, None
+
+    def _pose_topics(self, pose_topic: str | None, topics: dict[str, TopicInfo],
+                     listing: dict[str, str]) -> list[str]:
+        """The topics whose transforms move the vehicle: the one named, else every tf topic but /tf_static,
+        else the first odometry topic."""
+        kinds = {t: SCHEMA_KINDS.get(info.schema) for t, info in topics.items()}
+        if pose_topic is not None:
+            if kinds.get(pose_topic) not in ("tf", "odometry"):
+                raise TopicNotFoundError(str(self.path), f"tf or odometry topic {pose_topic!r}", listing)
+            return [pose_topic]
+        tf = [t for t, k in kinds.items() if k == "tf" and t not in STATIC_TOPICS]
+        odometry = [t for t, k in kinds.items() if k == "odometry"]
+        return tf or odometry[:1]
+
+    def _moving_samples(self, samples: list[TransformSample]) -> list[TransformSample]:
+        """Drop samples that would give a child a second parent (the first parent seen is kept)."""
+        parents: dict[str, str] = {}
+        kept = []
+        for s in samples:
+            if parents.setdefault(s.child, s.parent) == s.parent:
+                kept.append(s)
+            else:
+                self._opened.skip(f"transform {s.parent} -> {s.child} (second parent)",
+                           f"{s.child} already has parent {parents[s.child]}")
+        return kept
+
+    def mount(self, frame_id: str) -> Mount:
+        """Vehicle frame and sensor-to-vehicle transform of a cloud frame.
+
+        The vehicle frame is base_link where the transforms name it, else the cloud frame's static
+        parent, else the cloud frame itself. Sensor-to-vehicle: the given extrinsic, else the static
+        chain vehicle -> cloud frame, else the sensor height, else identity.
+        """
+        tree = self.tree
+        vehicle = VEHICLE_FRAME if VEHICLE_FRAME in tree.frames else tree.static_parent(frame_id) or frame_id
+        if self._extrinsic is not None:
+            return Mount(vehicle, self._extrinsic, "given")
+        chain = tree.static_chain(frame_id, vehicle) if vehicle != frame_id else None
+        if chain is not None:
+            return Mount(vehicle, chain, "tf_static")
+        if self._height is not None:
+            return Mount(vehicle, self._height, "sensor_height")
+        return Mount(vehicle, np.eye(4), "identity")
+
+    def pose(self, mount: Mount, frame_id: str, t: float) -> np.ndarray | None:
+        """4x4 vehicle-to-world at t, or None where the transforms do not reach the vehicle at t."""
+        if mount.vehicle_frame != frame_id:
+            return self.tree.world_from(mount.vehicle_frame, t)
+        sensor_pose = self.tree.world_from(frame_id, t)
+        return None if sensor_pose is None else sensor_pose @ np.linalg.inv(mount.sensor_to_vehicle)
+
+    def frames(self) -> Iterator[RecordedFrame]:
+        """The clouds of `points_topic` in file order, in the vehicle frame; fills a fresh `self.report`."""
+        report = self.report = self._fresh_report()
+        mounts: dict[str, Mount] = {}
+        decoders = Decoders()
+        index, no_pose = -1, 0
+        try:
+            for item in iter_messages(self.path, {self.points_topic}):
+                if isinstance(item, Skipped):
+                    report.skip(item.reason)
+                    continue
+                channel, schema, message = item
+                index += 1
+                try:
+                    points, frame_id, stamp = self._decode_cloud(decoders, channel, schema, message)
+                except LefError as error:
+                    report.skip(f"{channel.topic}: {type(error).__name__}", str(error))
+                    continue
+                except Exception as error:  # noqa: BLE001 - decoders fail in many ways; counted, reading goes on
+                    report.skip(f"{channel.topic}: undecodable message ({type(error).__name__})", str(error))
+                    continue
+                if frame_id not in mounts:
+                    mounts[frame_id] = self._first_mount(report, frame_id, first=not mounts)
+                mount = mounts[frame_id]
+                if mount.source != "identity":
+                    points[:, :3] = transform_points(mount.sensor_to_vehicle, points[:, :3])
+                pose = self.pose(mount, frame_id, stamp)
+                no_pose += pose is None
+                report.frames += 1
+                source = f"{self.path.name}:{channel.topic}@{stamp}"
+                yield RecordedFrame(index, stamp, points, pose, frame_id, source)
+            report.complete = True
+        except TruncatedRecordingError as error:
+            report.stopped_at = str(error)
+        except OSError as error:
+            report.stopped_at = f"read error: {error}"
+        if no_pose:
+            report.warnings.append(f"{no_pose} of {report.frames} frames have no pose "
+                                   f"(pose topics: {', '.join(self.pose_topics) or 'none'})")
+
+    def _first_mount(self, report: ReadReport, frame_id: str, first: bool) -> Mount:
+        mount = self.mount(frame_id)
+        if first:
+            report.extrinsic_source = mount.source
+        elif mount.source != report.extrinsic_source:
+            report.warnings.append(f"frame {frame_id}: sensor-to-vehicle from {mount.source}, "
+                                   f"other frames from {report.extrinsic_source}")
+        if mount.source in ("given", "tf_static") and self._height is not None:
+            report.warnings.append(f"sensor_height ignored for {frame_id}: "
+                                   f"the {mount.source} extrinsic is used")
+        if mount.vehicle_frame != frame_id and mount.source not in ("given", "tf_static"):
+            report.warnings.append(f"no static transform {mount.vehicle_frame} -> {frame_id}: "
+                                   f"sensor-to-vehicle from {mount.source}")
+        root = self.tree.root(mount.vehicle_frame)
+        if root != mount.vehicle_frame and root not in WORLD_FRAMES:
+            report.warnings.append(f"poses are relative to {root!r}, not one of {WORLD_FRAMES}")
+        return mount
+
+    def _decode_cloud(self, decoders: Decoders, channel: Channel, schema: Schema | None,
+                      message: Message) -> tuple[np.ndarray, str, float]:
+        """(N, 4) float32 points in the cloud's frame, its frame id and stamp (log time where zero)."""
+        msg = decoders.decode(channel, schema, message.data)
+        source = f"{channel.topic}@{message.log_time}"
+        log_time = message.log_time * 1e-9
+        if self.format == "foxglove-mcap":
+            fields = {f.name: (f.offset, FOXGLOVE_TYPES.get(f.type, "")) for f in msg.fields}
+            stride = msg.point_stride
+            if stride <= 0 or len(msg.data) % stride:
+                raise PointDataError(source, "data a whole number of point_stride bytes",
+                                     f"{len(msg.data)} bytes, stride {stride}")
+            if any(not fmt for _, fmt in fields.values()):
+                raise PointDataError(source, "field types UINT8..FLOAT64", str([f.type for f in msg.fields]))
+            points = unpack_points(msg.data, fields, point_step=stride, width=len(msg.data) // stride,
+                                   source=source)
+            if msg.HasField("pose"):
+                cloud_pose = rigid(msg.pose.position, msg.pose.orientation)
+                points[:, :3] = transform_points(cloud_pose, points[:, :3])
+            return points, _frame_name(msg.frame_id), stamp_seconds(msg.timestamp) or log_time
+        points = decode_pointcloud2(msg, source)
+        return points, _frame_name(msg.header.frame_id), stamp_seconds(msg.header.stamp) or log_time
+
+    def describe(self) -> str:
+        """Format, topics (schema, messages), the chosen points and pose topics, and the transform frames."""
+        lines = [f"{self.path} ({self.format})"]
+        for topic, info in self.topics.items():
+            role = "points" if topic == self.points_topic else "poses" if topic in self.pose_topics else ""
+            mark = f" <- {role}" if role else ""
+            lines.append(f"  {topic}: {info.schema or '(no schema)'}, {info.messages} messages{mark}")
+        lines.append(f"  transform frames: {', '.join(sorted(self.tree.frames)) or 'none'}")
+        return "\n".join(lines)
+
