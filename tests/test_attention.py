@@ -44,8 +44,8 @@ def test_set_attention_equals_a_naive_per_window_loop(shift, set_size):
     perm = rng.permutation(t)
     coords, valid = torch.from_numpy(coords[perm]), torch.from_numpy(valid[perm])
     q, k, v = (torch.from_numpy(rng.normal(size=(t, d)).astype(np.float32)) for _ in range(3))
-    slot, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
-    got = set_attention(q, [(k, v, valid)], slot, n_sets, set_size, heads)
+    slot, slot_token, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
+    got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads)
     want = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
     assert torch.allclose(got[valid], want[valid], atol=1e-5)
 
@@ -57,16 +57,17 @@ def test_every_valid_token_gets_its_own_slot_even_when_windows_are_full():
     coords = torch.from_numpy(np.stack([rows.ravel(), cols.ravel()], 1))
     valid = torch.ones(900, dtype=torch.bool)
     for shift in (0, 5):
-        slot, n_sets = window_slots(coords, valid, shape, 10, shift, 32)
+        slot, slot_token, n_sets = window_slots(coords, valid, shape, 10, shift, 32)
         assert len(torch.unique(slot)) == 900
         assert int(slot.max()) < n_sets * 32
+        assert torch.equal(slot_token[slot], torch.arange(900))
 
 
 def test_query_without_valid_keys_gets_zero():
     """Masking by key validity: a set whose keys are all invalid returns zeros, not NaN."""
     coords = torch.tensor([[0, 0], [0, 1]])
     valid = torch.tensor([True, True])
-    slot, n_sets = window_slots(coords, valid, (10, 10), 10, 0, 4)
+    slot, slot_token, n_sets = window_slots(coords, valid, (10, 10), 10, 0, 4)
     q = torch.ones(2, 4)
-    out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, n_sets, 4, 1)
+    out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, slot_token, n_sets, 4, 1)
     assert torch.equal(out, torch.zeros(2, 4))

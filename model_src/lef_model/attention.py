@@ -2,10 +2,29 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
-from .sparse import sinusoid
+from .sparse import mask_rows, sinusoid, take_rows, window_slots
+
+
+@dataclass(frozen=True)
+class Partition:
+    """Tokens assigned to the attention sets of one window partition (regular or shifted)."""
+
+    slot: Tensor  # (T,) each token's slot; invalid tokens: the trash slot n_sets * set_size
+    slot_token: Tensor  # (n_sets * set_size,) each slot's token; T where empty
+    n_sets: int
+    set_size: int
+    position: Tensor  # (T, d) sinusoidal in-window position
+
+
+def partition(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,
+              set_size: int, dim: int) -> Partition:
+    slot, slot_token, n_sets = window_slots(coords, valid, shape, window, shift, set_size)
+    return Partition(slot, slot_token, n_sets, set_size, window_position(coords, window, shift, dim))
 
 
 def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor:
@@ -15,39 +34,33 @@ def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor
                       sinusoid(inner[:, 1], dim // 2, 2.0 * window)], dim=1)
 
 
-def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Tensor, n_sets: int,
-                  set_size: int, heads: int) -> Tensor:
+def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Tensor, slot_token: Tensor,
+                  n_sets: int, set_size: int, heads: int) -> Tensor:
     """Masked multi-head attention inside each set of slots.
 
-    q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens are placed in the same
-    slots as the queries and attend only within their set, to valid keys. slot (T,) from
-    `window_slots`. Returns (T, d); a query with no valid key gets 0.
+    q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens sit in the same slots
+    as the queries and attend only within their set, to valid keys. slot (T,) and slot_token
+    (n_sets * G,) from `window_slots`. Returns (T, d); a query with no valid key gets 0.
+    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast.
     """
-    t, d = q.shape
-    n_slots = (n_sets + 1) * set_size
+    d = q.shape[1]
     dh = d // heads
 
-    def to_sets(x: Tensor) -> Tensor:  # (T, C) -> (n_sets + 1, G, C)
-        buf = x.new_zeros(n_slots, x.shape[1]).scatter(0, slot[:, None].expand(-1, x.shape[1]), x)
-        return buf.reshape(n_sets + 1, set_size, x.shape[1])
+    def to_sets(x: Tensor) -> Tensor:  # (T, C) -> (S, h, G, dh)
+        x = take_rows(x, slot_token).reshape(n_sets, set_size, heads, dh)
+        return x.transpose(1, 2)
 
-    def heads_first(x: Tensor) -> Tensor:  # (S, G, d) -> (S, h, G, dh)
-        return x.reshape(x.shape[0], set_size, heads, dh).transpose(1, 2)
-
-    qs = heads_first(to_sets(q))
     ks, vs, masks = [], [], []
     for k, v, key_valid in keys:
-        kv = to_sets(torch.cat([k, v, key_valid[:, None].to(k.dtype)], dim=1))
-        ks.append(heads_first(kv[..., :d]))
-        vs.append(heads_first(kv[..., d:2 * d]))
-        masks.append(kv[..., 2 * d] > 0.5)  # (S, G)
-    k_all, v_all, mask = torch.cat(ks, dim=2), torch.cat(vs, dim=2), torch.cat(masks, dim=1)
-    scores = qs @ k_all.transpose(-1, -2) / dh**0.5  # (S, h, G, G * sources)
-    scores = torch.where(mask[:, None, None, :], scores, torch.full_like(scores, -1e4))
-    attn = torch.softmax(scores, dim=-1)
-    attn = torch.where(mask[:, None, None, :], attn, torch.zeros_like(attn))
-    out = (attn @ v_all).transpose(1, 2).reshape(n_slots, d)  # (S * G, d)
-    return out[slot]
+        ks.append(to_sets(k))
+        vs.append(to_sets(v))
+        masks.append(torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size))
+    k_all, v_all = torch.cat(ks, dim=2), torch.cat(vs, dim=2)
+    mask = torch.cat(masks, dim=1).to(q.dtype)[:, None, None, :]  # (S, 1, 1, G * sources)
+    scores = to_sets(q) @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (S, h, G, G * src)
+    attn = torch.softmax(scores, dim=-1) * mask
+    out = (attn @ v_all).transpose(1, 2).reshape(n_sets * set_size, d)
+    return take_rows(out, slot)
 
 
 class WindowAttentionLayer(nn.Module):
@@ -67,9 +80,10 @@ class WindowAttentionLayer(nn.Module):
         self.norm2 = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.GELU(), nn.Linear(ffn_ratio * dim, dim))
 
-    def forward(self, x: Tensor, valid: Tensor, pos: Tensor, slot: Tensor, n_sets: int, set_size: int,
-                memory: Tensor | None = None, memory_valid: Tensor | None = None) -> Tensor:
+    def forward(self, x: Tensor, valid: Tensor, partition: Partition, memory: Tensor | None = None,
+                memory_valid: Tensor | None = None) -> Tensor:
         d = x.shape[1]
+        pos = partition.position
         h = self.norm1(x)
         q, k = self.qk(h + pos).split(d, dim=1)
         v = self.v(h)  # values carry no position
@@ -79,7 +93,8 @@ class WindowAttentionLayer(nn.Module):
         if self.memory_kv is not None:
             mk, mv = self.memory_kv(memory).split(d, dim=1)
             sources.append((mk + pos, mv, memory_valid & valid))
-        att = set_attention(q, sources, slot, n_sets, set_size, self.heads)
-        x = x + torch.where(valid[:, None], self.proj(att), torch.zeros_like(x))
+        att = set_attention(q, sources, partition.slot, partition.slot_token, partition.n_sets,
+                            partition.set_size, self.heads)
+        x = x + mask_rows(self.proj(att), valid)
         x = x + self.mlp(self.norm2(x))
-        return torch.where(valid[:, None], x, torch.zeros_like(x))
+        return mask_rows(x, valid)

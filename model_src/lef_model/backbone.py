@@ -6,9 +6,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .attention import WindowAttentionLayer, window_position
+from .attention import WindowAttentionLayer, partition
 from .config import ModelConfig
-from .sparse import cell_ids, downsample_cells, index_map, lookup, pad_rows, window_slots
+from .sparse import cell_ids, downsample_cells, index_map, lookup, mask_rows, take_rows
 
 
 class Level:
@@ -18,11 +18,8 @@ class Level:
         self.coords, self.valid, self.shape = coords, valid, shape
         n = shape[0] * shape[1]
         self.index = index_map(cell_ids(coords, valid, shape[1], n), n)
-        self.partitions = []
-        for shift in (0, cfg.window // 2):
-            slot, n_sets = window_slots(coords, valid, shape, cfg.window, shift, cfg.set_size)
-            pos = window_position(coords, cfg.window, shift, cfg.d_model)
-            self.partitions.append((slot, n_sets, pos))
+        self.partitions = [partition(coords, valid, shape, cfg.window, shift, cfg.set_size, cfg.d_model)
+                           for shift in (0, cfg.window // 2)]
 
 
 class Block(nn.Module):
@@ -30,13 +27,12 @@ class Block(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.set_size = cfg.set_size
         self.layers = nn.ModuleList(WindowAttentionLayer(cfg.d_model, cfg.heads, cfg.ffn_ratio)
                                     for _ in range(2))
 
     def forward(self, x: Tensor, level: Level) -> Tensor:
-        for layer, (slot, n_sets, pos) in zip(self.layers, level.partitions, strict=True):
-            x = layer(x, level.valid, pos, slot, n_sets, self.set_size)
+        for layer, part in zip(self.layers, level.partitions, strict=True):
+            x = layer(x, level.valid, part)
         return x
 
 
@@ -52,8 +48,8 @@ class Downsample(nn.Module):
         dr = torch.tensor([0, 0, 1, 1], device=x.device)
         dc = torch.tensor([0, 1, 0, 1], device=x.device)
         child = lookup(fine.index, r + dr, c + dc, fine.shape)  # (T2, 4)
-        out = self.proj(pad_rows(x)[child].reshape(child.shape[0], -1))
-        return torch.where(coarse.valid[:, None], out, torch.zeros_like(out))
+        out = self.proj(take_rows(x, child).reshape(child.shape[0], -1))
+        return mask_rows(out, coarse.valid)
 
 
 class Upsample(nn.Module):
@@ -65,8 +61,8 @@ class Upsample(nn.Module):
 
     def forward(self, fine_x: Tensor, coarse_x: Tensor, fine: Level, coarse: Level) -> Tensor:
         parent = lookup(coarse.index, fine.coords[:, 0] // 2, fine.coords[:, 1] // 2, coarse.shape)
-        out = fine_x + self.proj(torch.cat([fine_x, pad_rows(coarse_x)[parent]], dim=1))
-        return torch.where(fine.valid[:, None], out, torch.zeros_like(out))
+        out = fine_x + self.proj(torch.cat([fine_x, take_rows(coarse_x, parent)], dim=1))
+        return mask_rows(out, fine.valid)
 
 
 class Backbone(nn.Module):

@@ -6,7 +6,7 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
 
-from .sparse import cell_ids, index_map, pad_rows, select_cells, sinusoid
+from .sparse import cell_ids, index_map, mask_rows, select_cells, sinusoid, take, take_rows
 
 
 class TimeEncoding(nn.Module):
@@ -45,13 +45,13 @@ def inverse_calibrate(grid: Grid, pillar_coords: Tensor, pillar_valid: Tensor, h
     prev_row = torch.floor((prev_xy[:, 1] - grid.y_min) / grid.voxel_size).to(torch.int64)
     inside = (prev_row >= 0) & (prev_row < h) & (prev_col >= 0) & (prev_col < w)
     prev_cell = torch.where(inside, prev_row * w + prev_col, torch.full_like(prev_row, n + 1))
-    hist_at_cell = torch.cat([hist_map[prev_cell], torch.full((2,), k, dtype=torch.int64, device=dev)])
+    hist_at_cell = torch.cat([take(hist_map, prev_cell), torch.full((2,), k, dtype=torch.int64, device=dev)])
 
-    pillar_hist = hist_at_cell[cell_ids(pillar_coords, pillar_valid, w, n)]  # (P,)
+    pillar_hist = take(hist_at_cell, cell_ids(pillar_coords, pillar_valid, w, n))  # (P,)
     history_only = (hist_at_cell[:n] < k) & (cur_map[:n] == p)  # (n,)
     extra = select_cells(history_only.to(torch.float32), k)  # (K,) cells
     extra_valid = history_only[extra]
-    extra_hist = torch.where(extra_valid, hist_at_cell[extra], torch.full_like(extra, k))
+    extra_hist = torch.where(extra_valid, take(hist_at_cell, extra), torch.full_like(extra, k))
     coords = torch.cat([pillar_coords, torch.stack([extra // w, extra % w], dim=1)])
     valid = torch.cat([pillar_valid, extra_valid])
     return coords, valid, torch.cat([pillar_hist, extra_hist])
@@ -74,8 +74,8 @@ class HistoryFusion(nn.Module):
         k = history.shape[0]
         has = hist_index < k
         tau = self.time(dt).expand(hist_index.shape[0], -1)
-        h = torch.cat([pad_rows(history)[hist_index], tau], dim=1)
-        return torch.where(has[:, None], h, torch.zeros_like(h)), has
+        h = torch.cat([take_rows(history, hist_index), tau], dim=1)
+        return mask_rows(h, has), has
 
     def forward(self, cur: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor) -> tuple[Tensor, Tensor]:
         h, has = self.history_tokens(history, hist_index, dt)

@@ -6,7 +6,7 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
 
-from .sparse import lookup, pad_rows
+from .sparse import lookup, mask_rows, take_rows
 
 REG_DIM = 8  # dx, dy (cells), z (m), log l, log w, log h, sin, cos
 
@@ -45,7 +45,7 @@ def local_maxima(scores: Tensor, coords: Tensor, index: Tensor, shape: tuple[int
     dr = torch.tensor([-1, -1, -1, 0, 0, 1, 1, 1], device=scores.device)
     dc = torch.tensor([-1, 0, 1, -1, 1, -1, 0, 1], device=scores.device)
     neighbours = lookup(index, coords[:, 0:1] + dr, coords[:, 1:2] + dc, shape)  # (T, 8)
-    neighbour_scores = pad_rows(scores)[neighbours]  # (T, 8, C)
+    neighbour_scores = take_rows(scores, neighbours)  # (T, 8, C)
     return scores >= neighbour_scores.amax(dim=1)
 
 
@@ -54,16 +54,15 @@ def top_boxes(grid: Grid, heat_logits: Tensor, reg: Tensor, coords: Tensor, vali
     """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,)."""
     m = grid.max_boxes
     classes = heat_logits.shape[1]
-    scores = torch.where(valid[:, None], torch.sigmoid(heat_logits), torch.zeros_like(heat_logits))
+    scores = mask_rows(torch.sigmoid(heat_logits), valid)
     peak = local_maxima(scores, coords, index, (grid.rows, grid.cols))
-    flat = torch.where(peak, scores, torch.zeros_like(scores)).reshape(-1)
+    flat = (scores * peak.to(scores.dtype)).reshape(-1)
     top, idx = torch.topk(flat, m)
     token = idx // classes
     keep = top > min_score
     boxes = decode_boxes(grid, coords[token], reg[token])
-    boxes = torch.where(keep[:, None], boxes, torch.zeros_like(boxes))
-    labels = torch.where(keep, idx % classes, torch.zeros_like(idx)).to(torch.int32)
-    return boxes, torch.where(keep, top, torch.zeros_like(top)), labels, keep
+    labels = ((idx % classes) * keep.to(idx.dtype)).to(torch.int32)
+    return mask_rows(boxes, keep), top * keep.to(top.dtype), labels, keep
 
 
 def next_state(features: Tensor, coords: Tensor, valid: Tensor, seg_logits: Tensor, k: int,
@@ -72,6 +71,4 @@ def next_state(features: Tensor, coords: Tensor, valid: Tensor, seg_logits: Tens
     fg = torch.where(valid, torch.sigmoid(seg_logits), torch.full_like(seg_logits, -1.0))
     top, idx = torch.topk(fg, k)
     keep = top > threshold
-    feats = torch.where(keep[:, None], features[idx], torch.zeros_like(features[idx]))
-    cells = torch.where(keep[:, None], coords[idx], torch.zeros_like(coords[idx]))
-    return feats, cells.to(torch.int32), keep
+    return mask_rows(features[idx], keep), mask_rows(coords[idx], keep).to(torch.int32), keep

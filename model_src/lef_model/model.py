@@ -20,6 +20,7 @@ from .calibration import HistoryFusion, inverse_calibrate
 from .config import ModelConfig
 from .heads import Heads, next_state, top_boxes
 from .pillar_net import PillarFeatureNet
+from .sparse import mask_rows
 
 
 class FusionStage(nn.Module):
@@ -32,17 +33,15 @@ class FusionStage(nn.Module):
         self.join = HistoryFusion(d, cfg.time_dim)
         self.memory = nn.Linear(d + cfg.time_dim, d) if cfg.attention != "self" else None
         self.attention = WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
-        self.set_size = cfg.set_size
 
     def forward(self, x: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, level) -> Tensor:
         fused, has = self.join(x, history, hist_index, dt)
-        fused = torch.where(level.valid[:, None], fused, torch.zeros_like(fused))
+        fused = mask_rows(fused, level.valid)
         memory = None
         if self.memory is not None:
             h, _ = self.join.history_tokens(history, hist_index, dt)
             memory = self.memory(h)
-        slot, n_sets, pos = level.partitions[0]
-        return self.attention(fused, level.valid, pos, slot, n_sets, self.set_size, memory, has)
+        return self.attention(fused, level.valid, level.partitions[0], memory, has)
 
 
 class LEF(nn.Module):
@@ -79,7 +78,7 @@ class LEF(nn.Module):
         coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
                                                       history_valid, inputs[c.PREV_FROM_CUR])
         x = torch.cat([pillar_x, pillar_x.new_zeros(g.history_size, cfg.d_model)])  # (T, d)
-        x = torch.where(valid[:, None], x, torch.zeros_like(x))
+        x = mask_rows(x, valid)
         levels = self.backbone.levels(coords, valid)
         if cfg.fusion == "late_to_early":
             x = self.fusion(x, history, hist_index, dt, levels[0])

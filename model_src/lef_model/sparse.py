@@ -33,12 +33,27 @@ def lookup(index: Tensor, rows: Tensor, cols: Tensor, shape: tuple[int, int]) ->
     h, w = shape
     inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
     flat = torch.where(inside, rows * w + cols, torch.full_like(rows, h * w + 1))
-    return index[flat]
+    return take(index, flat)
+
+
+def mask_rows(x: Tensor, valid: Tensor) -> Tensor:
+    """Zero the rows of invalid tokens (x must be finite; a multiply is far cheaper than Where in ORT)."""
+    return x * valid.reshape(valid.shape + (1,) * (x.dim() - valid.dim())).to(x.dtype)
 
 
 def pad_rows(x: Tensor) -> Tensor:
     """(T, C) -> (T + 1, C) with a zero row at index T, for lookups that find nothing."""
     return torch.cat([x, x.new_zeros(1, x.shape[1])])
+
+
+def take(x: Tensor, idx: Tensor) -> Tensor:
+    """Rows of x (n, ...) at integer indices of any shape: (*idx.shape, ...). Exports as one Gather."""
+    return torch.index_select(x, 0, idx.reshape(-1)).reshape(idx.shape + x.shape[1:])
+
+
+def take_rows(x: Tensor, idx: Tensor) -> Tensor:
+    """Rows of x (T, C) at idx, where index T (nothing found) gives a zero row."""
+    return take(pad_rows(x), idx)
 
 
 def select_cells(priority: Tensor, capacity: int) -> Tensor:
@@ -74,13 +89,13 @@ def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int],
 
 
 def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,
-                 set_size: int) -> tuple[Tensor, int]:
+                 set_size: int) -> tuple[Tensor, Tensor, int]:
     """Assign tokens to attention sets: windows of window x window cells, shifted by `shift` cells.
 
     Tokens are sorted by window, then row-major inside it; a window of n tokens fills
     ceil(n / set_size) consecutive sets of `set_size` slots. Returns each token's slot (T,) in
-    [0, n_sets * set_size) and n_sets; invalid tokens get the trash slot n_sets * set_size (the first
-    slot of an extra set). n_sets is the worst case, so no valid token ever overflows.
+    [0, n_sets * set_size) (invalid tokens: the trash slot n_sets * set_size), the token of each slot
+    (n_sets * set_size,) (T where empty), and n_sets, the worst case, so no valid token overflows.
     """
     t = coords.shape[0]
     win_rows = (shape[0] + shift + window - 1) // window
@@ -102,7 +117,9 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
     slot = torch.empty_like(slot_sorted).scatter(0, order, slot_sorted)
     trash = n_sets * set_size
     slot = torch.where(valid & (slot < trash), slot, torch.full_like(slot, trash))
-    return slot, n_sets
+    slot_token = torch.full((trash + 1,), t, dtype=torch.int64, device=coords.device)
+    slot_token = slot_token.scatter(0, slot, torch.arange(t, device=coords.device))[:trash]
+    return slot, slot_token, n_sets
 
 
 def sinusoid(x: Tensor, dim: int, max_period: float) -> Tensor:
