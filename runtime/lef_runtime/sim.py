@@ -1,0 +1,192 @@
+"""The synthetic LiDAR world: frames of a spinning LiDAR on an ego vehicle driving through simulated traffic.
+
+`simulate_sequence(seed, num_frames)` draws a world (see `sim_world`) and ray-casts a LiDAR sweep in it
+at every frame (see `sim_lidar`); `iter_sequence` yields the same frames one at a time. A seed fixes
+everything: one `np.random.default_rng(seed)` draws the world, then each frame's noise, in order.
+Frames follow DESIGN section 2: points and boxes in the vehicle frame of the ego pose, pose 4x4
+vehicle-to-world, boxes [x, y, z_centre, length, width, height, heading], labels 0 vehicle,
+1 pedestrian, 2 cyclist.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import points_in_boxes, size_bucket, transform_boxes, wrap_angle, yaw_pose
+from .sim_lidar import RayGrid
+from .sim_world import EGO_BOX, World, build_world
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """LiDAR and world of the simulator. Densities are means; the counts are Poisson or exponential draws."""
+
+    beams: int = 64  # beams spread uniformly over [elevation_min_deg, elevation_max_deg]
+    elevation_max_deg: float = 2.4
+    elevation_min_deg: float = -17.6
+    elevations_deg: tuple[float, ...] | None = None  # an explicit beam pattern; overrides the three above
+    azimuth_steps: int = 2000  # rays per beam and sweep
+    max_range: float = 75.0  # metres from the sensor; farther surfaces give no return
+    sensor_height: float = 2.0  # LiDAR above the ground; vehicle-frame origin is on the ground below it
+    range_noise: float = 0.02  # metres, Gaussian std
+    beam_dropout: float = 0.05  # probability a return is lost
+    frame_rate: float = 10.0  # Hz
+    parked_per_100m: float = 8.0  # parked vehicles per 100 m of road, both kerbs together
+    vehicles_per_100m: float = 2.5  # moving vehicles per 100 m of each traffic lane
+    large_share: float = 0.35  # share of vehicles longer than 7 m (trucks, buses, trailers)
+    cyclists_per_100m: float = 2.0  # both bike lanes together
+    pedestrians_per_100m: float = 12.0  # both sidewalks together
+    intersection_probability: float = 0.8  # chance a straight piece of road has a crossing street
+    turns_per_intersection: float = 1.5  # vehicles turning from the cross street onto the road
+    crossing_pedestrians: float = 2.0  # pedestrians walking across the road at each intersection
+    building_fill: float = 0.7  # share of the road side lined with buildings (the rest: walls, bushes)
+    poles_per_100m: float = 7.0  # poles, lamps and trees per 100 m of each kerb
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.beam_dropout < 1:
+            raise ValueError(f"beam_dropout must lie in [0, 1), got {self.beam_dropout}")
+        for name in ("max_range", "sensor_height", "frame_rate"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.azimuth_steps < 1 or len(self.beam_elevations_deg()) < 1:
+            raise ValueError(f"need at least one beam and one azimuth step, got {self.beams} beams, "
+                             f"{self.azimuth_steps} steps")
+
+    def beam_elevations_deg(self) -> np.ndarray:
+        """(B,) beam elevations in degrees, top beam first."""
+        if self.elevations_deg is not None:
+            return np.asarray(self.elevations_deg, dtype=np.float64)
+        return np.linspace(self.elevation_max_deg, self.elevation_min_deg, self.beams)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One LiDAR sweep and its ground truth. M = labelled objects within max_range (BEV) of the sensor."""
+
+    points: np.ndarray  # (N, 4) float32 x, y, z, intensity in [0, 1], vehicle frame
+    pose: np.ndarray  # (4, 4) float64 vehicle-to-world
+    timestamp: float  # seconds, 1 / frame_rate apart, 0 at the first frame
+    boxes: np.ndarray  # (M, 7) float32 x, y, z_centre, length, width, height, heading, vehicle frame
+    labels: np.ndarray  # (M,) int32: 0 vehicle, 1 pedestrian, 2 cyclist
+    track_ids: np.ndarray  # (M,) int64, stable over the sequence
+    num_points: np.ndarray  # (M,) int32 points of this frame inside each box (geometry.points_in_boxes)
+    speed: np.ndarray  # (M,) float32 ground speed m/s
+    size_bucket: np.ndarray  # (M,) int32 from lef_runtime.geometry.size_bucket
+
+
+@dataclass(frozen=True)
+class Sequence:
+    seed: int
+    config: SimConfig
+    frames: list[Frame]
+
+
+def simulate_sequence(seed: int, num_frames: int, config: SimConfig | None = None) -> Sequence:
+    """A whole sequence of `num_frames` frames, deterministic for `seed` (the same as `iter_sequence`)."""
+    config = config or SimConfig()
+    return Sequence(seed=seed, config=config, frames=list(iter_sequence(seed, num_frames, config)))
+
+
+def iter_sequence(seed: int, num_frames: int, config: SimConfig | None = None) -> Iterator[Frame]:
+    """Yield the frames of `simulate_sequence(seed, num_frames, config)` one at a time, made on demand."""
+    config = config or SimConfig()
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be at least 1, got {num_frames}")
+    rng = np.random.default_rng(seed)
+    world = build_world(rng, num_frames, config)
+    rays = RayGrid(np.deg2rad(config.beam_elevations_deg()), config.azimuth_steps, config.sensor_height)
+    ego_mask = _ego_mask(rays, config.sensor_height)
+    for k in range(num_frames):
+        yield _render(world, k, rays, ego_mask, rng, config)
+
+
+def _ego_mask(rays: RayGrid, sensor_height: float) -> np.ndarray:
+    """(R,) bool: rays blocked by the ego vehicle's own body, which returns nothing (as in Waymo data)."""
+    height = min(1.6, 0.8 * sensor_height)
+    cx, cy, length, width = EGO_BOX
+    hits = rays.cast(np.array([[cx, cy, height / 2, length, width, height, 0.0]]), max_range=np.inf)
+    return hits.part == 0
+
+
+def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.random.Generator,
+            config: SimConfig) -> Frame:
+    """Frame k of a world: ray-cast the sweep, add noise, dropout and intensity, and the ground truth."""
+    ex, ey, eyaw = world.ego_poses[k]
+    pose = yaw_pose(ex, ey, eyaw)
+    to_vehicle = np.linalg.inv(pose)
+
+    movers = world.poses[k]  # (N, 3)
+    owner, part = world.part_owner, world.part_box
+    c, s = np.cos(movers[owner, 2]), np.sin(movers[owner, 2])
+    moving = part.copy()
+    moving[:, 0] = movers[owner, 0] + c * part[:, 0] - s * part[:, 1]
+    moving[:, 1] = movers[owner, 1] + s * part[:, 0] + c * part[:, 1]
+    moving[:, 6] = movers[owner, 2]
+    boxes = np.concatenate([world.static_box, moving])  # (K, 7) world
+    intensity = np.concatenate([world.static_intensity, world.part_intensity])
+    plate = np.concatenate([np.zeros(len(world.static_box), dtype=bool), world.part_plate])
+    reach = config.max_range + np.hypot(boxes[:, 3], boxes[:, 4])
+    near = np.hypot(boxes[:, 0] - ex, boxes[:, 1] - ey) < reach
+    boxes = transform_boxes(to_vehicle, boxes[near])
+    intensity, plate = intensity[near], plate[near]
+
+    hits = rays.cast(boxes, config.max_range)
+    keep = (hits.range < config.max_range) & ~ego_mask & (rng.random(rays.num_rays) >= config.beam_dropout)
+    ray = np.flatnonzero(keep)
+    distance = hits.range[ray] + rng.normal(0.0, config.range_noise, len(ray))
+    xyz = rays.directions[ray] * distance[:, None]
+    xyz[:, 2] += config.sensor_height
+    points = np.empty((len(ray), 4), dtype=np.float32)
+    points[:, :3] = xyz
+    points[:, 3] = _intensity(hits, ray, boxes, intensity, plate, rng)
+
+    in_range = np.hypot(world.poses[k, :, 0] - ex, world.poses[k, :, 1] - ey) <= config.max_range
+    ids = np.flatnonzero(in_range)
+    extent = world.extents[ids]
+    gt = np.column_stack([world.poses[k, ids, :2], extent[:, 2] / 2, extent, world.poses[k, ids, 2]])
+    gt = transform_boxes(to_vehicle, gt.reshape(-1, 7))
+    gt[:, 6] = wrap_angle(gt[:, 6])
+    gt = gt.astype(np.float32)
+    # float32 rounding can carry a heading just below pi up to pi: keep it inside [-pi, pi)
+    gt[:, 6] = np.clip(gt[:, 6], np.nextafter(np.float32(-np.pi), 0), np.nextafter(np.float32(np.pi), 0))
+    return Frame(
+        points=points, pose=pose, timestamp=k / config.frame_rate, boxes=gt,
+        labels=world.labels[ids].copy(), track_ids=ids.astype(np.int64),
+        num_points=_count_points(points, gt),
+        speed=world.speed[k, ids].astype(np.float32), size_bucket=size_bucket(gt),
+    )
+
+
+def _intensity(hits, ray: np.ndarray, boxes: np.ndarray, value: np.ndarray, plate: np.ndarray,
+               rng: np.random.Generator) -> np.ndarray:
+    """(n,) intensity in [0, 1] of the returns of rays `ray`: ground 0.05-0.15; a box its material value
+    scaled by the incidence; number plates (on the front and rear faces of plated bodies) near 1."""
+    part = hits.part[ray]
+    on_box = part >= 0
+    out = rng.uniform(0.05, 0.15, len(ray))
+    p = part[on_box]
+    local = hits.local[ray[on_box]]
+    lit = value[p] * (0.5 + 0.5 * hits.cos_incidence[ray[on_box]]) + rng.normal(0.0, 0.02, len(p))
+    height = local[:, 2] + boxes[p, 2]  # above the ground
+    on_plate = (plate[p] & (np.abs(local[:, 0]) > boxes[p, 3] / 2 - 1e-6) & (np.abs(local[:, 1]) < 0.26)
+                & (height > 0.35) & (height < 0.55))
+    out[on_box] = np.where(on_plate, rng.uniform(0.9, 1.0, len(p)), lit)
+    return np.clip(out, 0.0, 1.0)
+
+
+def _count_points(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(M,) int32 `points_in_boxes(points, boxes)` counts, each box tested only on points near it."""
+    order = np.argsort(points[:, 0], kind="stable")
+    xs = points[order, 0]
+    reach = np.hypot(boxes[:, 3], boxes[:, 4]) / 2 + 0.01
+    lo = np.searchsorted(xs, boxes[:, 0] - reach, side="left")
+    hi = np.searchsorted(xs, boxes[:, 0] + reach, side="right")
+    counts = np.zeros(len(boxes), dtype=np.int32)
+    for b in range(len(boxes)):
+        near = points[order[lo[b]:hi[b]]]
+        near = near[np.abs(near[:, 1] - boxes[b, 1]) <= reach[b]]
+        counts[b] = points_in_boxes(near, boxes[b:b + 1]).sum()
+    return counts
