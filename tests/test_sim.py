@@ -9,7 +9,7 @@ import pytest
 from lef_runtime.geometry import points_in_boxes, transform_points
 from lef_runtime.sim import Frame, SimConfig, iter_sequence, simulate_sequence
 from lef_runtime.sim_lidar import RayGrid
-from lef_runtime.sim_world import EGO_BOX, build_world
+from lef_runtime.sim_world import build_world, ego_body
 from scipy.spatial import cKDTree
 
 FAST = SimConfig(azimuth_steps=500)  # a quarter of the rays: same world, coarser sweep
@@ -115,12 +115,15 @@ def test_ground_returns_lie_at_z_zero(sequences):
     assert np.mean(np.abs(z) < 0.03) > 0.4
 
 
-def test_no_return_comes_from_inside_the_ego_body(sequences):
-    """Rays blocked by the ego's own body return nothing."""
-    cx, cy, length, width = EGO_BOX
-    ego = np.array([[cx, cy, 0.8, length, width, 1.6, 0.0]], dtype=np.float32)
-    for frame in sequences[2].frames:
-        assert not points_in_boxes(frame.points, ego).any()
+def test_no_return_comes_from_the_ego_body_even_with_steep_beams():
+    """Rays blocked by the ego's own body return nothing; beams down to -40 deg reach the ground beyond it."""
+    config = SimConfig(azimuth_steps=400, elevation_min_deg=-40.0)
+    frame = next(iter_sequence(0, 1, config))
+    body = ego_body(config.sensor_height)
+    grown = (body + [0, 0, 0, 0.1, 0.1, 0.1, 0]).astype(np.float32)
+    assert not points_in_boxes(frame.points, grown).any()
+    near = np.hypot(frame.points[:, 0], frame.points[:, 1]) < 4.0
+    assert near.sum() > 100  # the steep beams do return, around the body
 
 
 def test_num_points_equals_a_points_in_boxes_recount(sequences):

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import points_in_boxes, size_bucket, transform_boxes, wrap_angle, yaw_pose
-from .sim_lidar import RayGrid
-from .sim_world import EGO_BOX, World, build_world
+from .sim_lidar import Hits, RayGrid
+from .sim_world import World, build_world, ego_body
 
 
 @dataclass(frozen=True)
@@ -105,10 +105,7 @@ def iter_sequence(seed: int, num_frames: int, config: SimConfig | None = None) -
 
 def _ego_mask(rays: RayGrid, sensor_height: float) -> np.ndarray:
     """(R,) bool: rays blocked by the ego vehicle's own body, which returns nothing (as in Waymo data)."""
-    height = min(1.6, 0.8 * sensor_height)
-    cx, cy, length, width = EGO_BOX
-    hits = rays.cast(np.array([[cx, cy, height / 2, length, width, height, 0.0]]), max_range=np.inf)
-    return hits.part == 0
+    return rays.cast(ego_body(sensor_height), max_range=np.inf).part >= 0
 
 
 def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.random.Generator,
@@ -160,7 +157,7 @@ def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.r
     )
 
 
-def _intensity(hits, ray: np.ndarray, boxes: np.ndarray, value: np.ndarray, plate: np.ndarray,
+def _intensity(hits: Hits, ray: np.ndarray, boxes: np.ndarray, value: np.ndarray, plate: np.ndarray,
                rng: np.random.Generator) -> np.ndarray:
     """(n,) intensity in [0, 1] of the returns of rays `ray`: ground 0.05-0.15; a box its material value
     scaled by the incidence; number plates (on the front and rear faces of plated bodies) near 1."""

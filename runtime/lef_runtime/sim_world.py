@@ -92,6 +92,15 @@ class _Mover:
     bounce: bool = False  # walks back and forth along its lane
 
 
+def ego_body(sensor_height: float) -> np.ndarray:
+    """(2, 7) boxes of the ego's body in its vehicle frame: bonnet-to-boot 1 m high and a cabin up to 1.5 m,
+    scaled down to stay below a sensor mounted lower than 1.9 m."""
+    cx, cy, length, width = EGO_BOX
+    k = min(1.0, 0.8 * sensor_height / 1.5)
+    return np.array([[cx, cy, 0.5 * k, length, width, 1.0 * k, 0.0],
+                     [cx - 0.4, cy, 1.25 * k, 2.2, width - 0.2, 0.5 * k, 0.0]])
+
+
 # ---------------------------------------------------------------- shapes
 
 
