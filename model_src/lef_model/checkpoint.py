@@ -10,11 +10,16 @@ from .config import ModelConfig
 from .model import LEF
 
 
-def save_checkpoint(path: str | Path, model: LEF, **extra) -> None:
-    """Write weights and config (plus optimiser state etc. in `extra`) atomically."""
+def save_checkpoint(path: str | Path, model: LEF, config: ModelConfig | None = None, **extra) -> None:
+    """Write weights and config atomically (plus optimiser state etc. in `extra`).
+
+    `config` is the configuration the weights are deployed with (default: the model's own); a model
+    trained on a crop grid is saved with the full grid it runs on.
+    """
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"model_config": model.cfg.to_dict(), "model": model.state_dict(), **extra}, tmp)
+    cfg = config or model.cfg
+    torch.save({"model_config": cfg.to_dict(), "model": model.state_dict(), **extra}, tmp)
     tmp.replace(path)
 
 

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from lef_runtime import contract as c
-from lef_runtime.geometry import relative_pose
+from lef_runtime.contract import Grid
+from lef_runtime.geometry import relative_pose, transform_boxes
 from lef_runtime.sim import SimConfig, simulate_sequence
 from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
@@ -32,35 +33,52 @@ def frame_drop(rng: np.random.Generator, target: int, max_history: int, window: 
     return [*chosen.tolist(), target]
 
 
+def crop_grid(grid: Grid, half: float, pillars: int, history: int) -> Grid:
+    """A training crop: a (2 half)-metre square grid with the same pillar size and smaller capacities."""
+    return replace(grid, x_min=-half, x_max=half, y_min=-half, y_max=half, max_pillars=pillars,
+                   history_size=history, max_boxes=min(grid.max_boxes, 128))
+
+
 class SequenceSampler:
-    """Frames of one simulated sequence, voxelized once, turned into recurrent samples."""
+    """Frames of one simulated sequence turned into recurrent training samples on a crop grid.
+
+    Every layer of the model is per token or windowed with in-window positions, so its weights do
+    not depend on the grid's extent: training runs on a crop of the full view centred at `centre`
+    (both frames of a pass moved by the same offset), deployment on the full grid.
+    """
 
     def __init__(self, seed: int, num_frames: int, cfg: ModelConfig, sim: SimConfig | None = None) -> None:
         self.cfg = cfg
         self.frames = simulate_sequence(seed, num_frames, sim).frames
-        stacking = cfg.fusion == "early_to_early"
-        self.pillars = None if stacking else [voxelize(f.points, cfg.grid).as_inputs() for f in self.frames]
 
-    def passes(self, indices: list[int]) -> list[Pass]:
-        """The passes of a sample (stacking: one pass of the stacked sweeps)."""
+    def passes(self, indices: list[int], centre: tuple[float, float] = (0.0, 0.0)) -> list[Pass]:
+        """The passes of a sample (stacking: one pass of the stacked sweeps), in crop coordinates."""
         frames = self.frames
+        shift = np.eye(4)
+        shift[:2, 3] = -np.asarray(centre)  # vehicle frame -> crop frame
         if self.cfg.fusion == "early_to_early":
             picks = indices[-self.cfg.stack_frames:]
             stacked = stack_sweeps([frames[i].points for i in picks], [frames[i].pose for i in picks],
                                    [frames[i].timestamp for i in picks])
-            inputs = voxelize(stacked, self.cfg.grid).as_inputs()
-            last = frames[indices[-1]]
-            return [Pass({**inputs, **_motion(None, last)}, last.boxes, last.labels)]
+            return [self._pass(stacked, frames[indices[-1]], None, shift)]
         out, prev = [], None
         for i in indices:
-            f = frames[i]
-            out.append(Pass({**self.pillars[i], **_motion(prev, f)}, f.boxes, f.labels))
-            prev = f
+            out.append(self._pass(frames[i].points, frames[i], prev, shift))
+            prev = frames[i]
         return out
 
-
-def _motion(prev, cur) -> dict[str, np.ndarray]:
-    if prev is None:
-        return {c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, np.float32)}
-    return {c.PREV_FROM_CUR: relative_pose(prev.pose, cur.pose).astype(np.float32),
-            c.DT: np.array([cur.timestamp - prev.timestamp], np.float32)}
+    def _pass(self, points: np.ndarray, frame, prev, shift: np.ndarray) -> Pass:
+        grid = self.cfg.grid
+        moved = points.copy()
+        moved[:, :2] += shift[:2, 3]
+        boxes = transform_boxes(shift, frame.boxes)
+        inside = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max)
+                  & (boxes[:, 1] >= grid.y_min) & (boxes[:, 1] < grid.y_max))
+        if prev is None:
+            motion = {c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, np.float32)}
+        else:
+            prev_from_cur = shift @ relative_pose(prev.pose, frame.pose) @ np.linalg.inv(shift)
+            motion = {c.PREV_FROM_CUR: prev_from_cur.astype(np.float32),
+                      c.DT: np.array([frame.timestamp - prev.timestamp], np.float32)}
+        inputs = voxelize(moved, grid).as_inputs()
+        return Pass({**inputs, **motion}, boxes[inside].astype(np.float32), frame.labels[inside])

@@ -7,7 +7,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
-from .data import SequenceSampler, frame_drop
+from .data import SequenceSampler, crop_grid, frame_drop
 from .losses import detection_loss
 from .model import LEF
 from .targets import build_targets
@@ -34,8 +34,12 @@ class TrainConfig:
     lr: float = 1e-3  # peak learning rate
     weight_decay: float = 0.01
     warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
-    max_history: int = 3  # FrameDrop: each sample unrolls 0..max_history earlier frames
-    history_window: int = 6  # ... drawn from this many frames before the target
+    max_history: int = 2  # FrameDrop: each sample unrolls 0..max_history earlier frames
+    history_window: int = 5  # ... drawn from this many frames before the target
+    crop: float = 25.6  # half-size (m) of the square crop trained on; its centre is drawn in the full grid
+    crop_pillars: int = 8192  # crop capacities (the deployed grid keeps the model config's)
+    crop_history: int = 1024
+    crop_coarse: tuple[int, ...] = (4096, 2048)
     frames_per_sequence: int = 30  # frames simulated per training sequence
     samples_per_sequence: int = 12  # samples drawn from one sequence before the next is simulated
     seed: int = 0  # offsets the training sequence seeds and the sampling RNG
@@ -47,7 +51,13 @@ class TrainConfig:
     def from_dict(cls, values: dict) -> TrainConfig:
         values = dict(values)
         values["model"] = ModelConfig.from_dict(values["model"])
+        values["crop_coarse"] = tuple(values["crop_coarse"])
         return cls(**values)
+
+    def crop_model(self) -> ModelConfig:
+        """The model config trained on: the deployed one on the crop grid."""
+        grid = crop_grid(self.model.grid, self.crop, self.crop_pillars, self.crop_history)
+        return replace(self.model, grid=grid, coarse_capacity=self.crop_coarse)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -83,15 +93,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     rank, world = _distributed()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    model = LEF(cfg.model)
+    crop_cfg = cfg.crop_model()
+    model = LEF(crop_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step = 0
     ckpt_path = out_dir / "last.pt"
     if resume and ckpt_path.exists():
-        model, ckpt = load_checkpoint(ckpt_path)
+        deployed, ckpt = load_checkpoint(ckpt_path)
         if ckpt["model_config"] != cfg.model.to_dict():
             raise ValueError(f"{ckpt_path} holds another model config; train into a new folder")
-        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        model.load_state_dict(deployed.state_dict())
         opt.load_state_dict(ckpt["optimizer"])
         step = ckpt["step"]
     model.train()
@@ -99,7 +110,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "train_config.json").write_text(json.dumps(_as_dict(cfg), indent=2))
-    grid = cfg.model.grid
+    grid = crop_cfg.grid
+    full = cfg.model.grid
     start = time.monotonic()
     bar = tqdm(total=cfg.steps, initial=step, disable=rank != 0, desc="train", unit="step")
     sampler, sampler_id = None, -1
@@ -111,11 +123,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
             seq = sample // cfg.samples_per_sequence
             if seq != sampler_id:
                 seq_seed = TRAIN_SEED_BASE + cfg.seed * 100_000 + seq
-                sampler, sampler_id = SequenceSampler(seq_seed, cfg.frames_per_sequence, cfg.model), seq
+                sampler, sampler_id = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg), seq
             rng = np.random.default_rng([cfg.seed, sample])
             target = int(rng.integers(cfg.history_window, cfg.frames_per_sequence))
             indices = frame_drop(rng, target, cfg.max_history, cfg.history_window)
-            out, last = unroll(net, sampler.passes(indices), grid)
+            centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
+                      rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
+            out, last = unroll(net, sampler.passes(indices, centre), grid)
             targets = build_targets(grid, out["token_coords"], out["token_valid"],
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
                                     cfg.model.center_sigma_min)
@@ -142,8 +156,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                 log.write(json.dumps({"step": step, "lr": lr, **totals,
                                       "elapsed_s": round(time.monotonic() - start, 1)}) + "\n")
             if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
-                save_checkpoint(ckpt_path, model, train_config=_as_dict(cfg), optimizer=opt.state_dict(),
-                                step=step)
+                save_checkpoint(ckpt_path, model, config=cfg.model, train_config=_as_dict(cfg),
+                                optimizer=opt.state_dict(), step=step)
         if out_of_time:
             break
     bar.close()
