@@ -45,6 +45,28 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", help="a checkpoint written by `lef train` (last.pt)")
+    p.add_argument("-o", "--output", required=True, help="the .onnx file to write")
+    p.add_argument("--parity-frames", type=int, default=3,
+                   help="real-size simulated frames onnxruntime must reproduce before the file is written")
+
+
+def _run_export(args: argparse.Namespace) -> int:
+    _train_extra("export")
+    from lef_export import export_model
+    from lef_model.checkpoint import load_checkpoint
+
+    model, ckpt = load_checkpoint(args.checkpoint)
+    training = {"checkpoint_step": ckpt.get("step"), "train_config": ckpt.get("train_config"),
+                **ckpt.get("summary", {})}
+    parity = export_model(model, args.output, training=training, parity_count=args.parity_frames)
+    print(f"wrote {args.output}; parity over {parity.frames} frames (max |onnxruntime - torch|):")
+    for name, diff in parity.max_abs.items():
+        print(f"  {name:24s} {diff:.3g}")
+    return 0
+
+
 def _add_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", help="output .mcap")
     p.add_argument("--seed", type=int, default=0)
@@ -69,6 +91,7 @@ Adder = Callable[[argparse.ArgumentParser], None]
 Runner = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
     "train": ("train a model on the simulator (needs the train extra)", _add_train, _run_train),
+    "export": ("export a checkpoint to parity-checked ONNX (train extra)", _add_export, _run_export),
     "simulate": ("write a simulated sequence as an MCAP recording", _add_simulate, _run_simulate),
 }
 

@@ -1,0 +1,146 @@
+"""Checkpoint -> one stateless per-frame ONNX graph, checked, described and parity-tested.
+
+The file is only written when onnxruntime reproduces the PyTorch outputs, frame by frame with the state
+fed back, on real-size simulated frames within the tolerances below.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+from lef_model.backend import TorchBackend
+from lef_model.model import LEF
+from lef_runtime import contract as c
+from lef_runtime.contract import ModelMetadata
+from lef_runtime.errors import ModelError
+from lef_runtime.geometry import relative_pose
+from lef_runtime.sim import simulate_sequence
+from lef_runtime.voxelize import voxelize
+from onnxscript import optimizer
+
+OPSET = 18
+PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
+# Per-output tolerance (max |onnxruntime - torch|) and why:
+TOLERANCES = {
+    c.BOXES: 2e-3,  # metres/radians: float32 reassociation in fused kernels, box centres up to ~50 m
+    c.SCORES: 1e-4,  # sigmoid outputs in [0, 1]
+    c.NEXT_HISTORY_FEATURES: 2e-3,  # late-stage features of magnitude ~1-10 after 10+ layers
+    c.LABELS: 0, c.BOX_VALID: 0, c.NEXT_HISTORY_COORDS: 0, c.NEXT_HISTORY_VALID: 0,  # discrete: exact
+}
+
+
+class ExportError(ModelError):
+    """The exported graph does not reproduce the PyTorch reference."""
+
+
+@dataclass(frozen=True)
+class Parity:
+    """Max |onnxruntime - torch| per output over the parity frames, and the worst frame."""
+
+    max_abs: dict[str, float]
+    frames: int
+
+    def failures(self) -> list[str]:
+        return [f"{name}: max |diff| {self.max_abs[name]:.3g} > {tol:g}"
+                for name, tol in TOLERANCES.items() if self.max_abs[name] > tol]
+
+
+class _Graph(torch.nn.Module):
+    """Positional wrapper: contract inputs in order -> contract outputs in order."""
+
+    def __init__(self, model: LEF) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, *args: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.model.step(dict(zip(c.INPUT_NAMES, args, strict=True)))
+        return tuple(out[name] for name in c.OUTPUT_NAMES)
+
+
+def parity_frames(model: LEF, count: int, seed: int = PARITY_SEED) -> list[dict[str, np.ndarray]]:
+    """Graph inputs of `count` consecutive simulated frames, the state fed back by the torch model."""
+    grid = model.cfg.grid
+    backend = TorchBackend(model)
+    frames = simulate_sequence(seed, count).frames
+    state, prev, out = grid.empty_state(), None, []
+    for f in frames:
+        inputs = voxelize(f.points, grid).as_inputs() | state
+        inputs[c.PREV_FROM_CUR] = (np.eye(4) if prev is None else relative_pose(prev.pose, f.pose)).astype(
+            np.float32)
+        inputs[c.DT] = np.array([0.0 if prev is None else f.timestamp - prev.timestamp], np.float32)
+        out.append(inputs)
+        result = backend.step(inputs)
+        state = {inp: result[o] for o, inp in c.STATE_FEEDBACK.items()}
+        prev = f
+    return out
+
+
+def check_parity(model: LEF, onnx_path: str | Path, frames: list[dict[str, np.ndarray]],
+                 threads: int = 2) -> Parity:
+    """Run torch and onnxruntime on the same inputs and record the largest difference per output."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+    backend = TorchBackend(model)
+    worst = dict.fromkeys(c.OUTPUT_NAMES, 0.0)
+    for inputs in frames:
+        want = backend.step(inputs)
+        got = dict(zip(c.OUTPUT_NAMES, session.run(list(c.OUTPUT_NAMES), inputs), strict=True))
+        for name in c.OUTPUT_NAMES:
+            diff = np.abs(got[name].astype(np.float64) - want[name].astype(np.float64))
+            worst[name] = max(worst[name], float(diff.max()) if diff.size else 0.0)
+    return Parity(worst, len(frames))
+
+
+def git_revision() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=Path(__file__).parent, timeout=10, check=True).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def export_model(model: LEF, path: str | Path, *, training: dict | None = None, parity_count: int = 3,
+                 score_threshold: float = 0.3) -> Parity:
+    """Export `model` to `path` (opset 18), with metadata, checker and parity; raise ExportError on a miss."""
+    model = model.eval()
+    cfg = model.cfg
+    metadata = ModelMetadata(grid=cfg.grid, fusion=cfg.fusion, score_threshold=score_threshold,
+                             foreground_threshold=cfg.foreground_threshold, training=training or {},
+                             git_revision=git_revision())
+    frames = parity_frames(model, max(parity_count, 1))
+    sample = tuple(torch.from_numpy(frames[-1][name]) for name in c.INPUT_NAMES)
+    path = Path(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "graph.onnx"
+        torch.onnx.export(_Graph(model).eval(), sample, str(raw), input_names=list(c.INPUT_NAMES),
+                          output_names=list(c.OUTPUT_NAMES), opset_version=OPSET, dynamo=True,
+                          external_data=False, optimize=False, verbose=False)
+        # Fold only small constants: folding every index range and filled map (arange, full over the
+        # 102k-cell grid) would store them as weights, 5x the file; onnxruntime folds those on load.
+        proto = optimizer.optimize(onnx.load(str(raw)), output_size_limit=4096)
+        proto.producer_name = "lef-deploy"
+        del proto.metadata_props[:]
+        for key, value in metadata.to_props().items():
+            proto.metadata_props.add(key=key, value=value)
+        onnx.checker.check_model(proto, full_check=True)
+        final = Path(tmp) / "model.onnx"
+        onnx.save(proto, str(final))
+        parity = check_parity(model, final, frames)
+        if parity.failures():
+            raise ExportError(f"onnxruntime does not reproduce the PyTorch outputs on {parity.frames} "
+                              f"frames; not writing {path}: " + "; ".join(parity.failures()))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(final), str(path))
+    return parity

@@ -1,0 +1,60 @@
+"""Export: the ONNX file is checked, describes itself, and matches the PyTorch reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+from lef_runtime import contract as c
+from lef_runtime.backend import OnnxBackend
+from lef_runtime.errors import ContractVersionError
+
+
+def test_exported_file_passes_the_checker_and_carries_the_contract_metadata(small_onnx, small_model):
+    """onnx.checker accepts the file; its metadata names the contract version, grid and capacities."""
+    proto = onnx.load(str(small_onnx))
+    onnx.checker.check_model(proto, full_check=True)
+    assert proto.opset_import[0].version >= 17
+    props = {p.key: p.value for p in proto.metadata_props}
+    meta = c.ModelMetadata.from_props(props)
+    assert meta.contract_version == c.CONTRACT_VERSION
+    assert meta.grid == small_model.cfg.grid
+    assert props["lef.inputs"] == ",".join(c.INPUT_NAMES)
+    assert [i.name for i in proto.graph.input] == list(c.INPUT_NAMES)
+    assert [o.name for o in proto.graph.output] == list(c.OUTPUT_NAMES)
+    assert props["lef.git_revision"]
+
+
+def test_onnxruntime_reproduces_torch_with_the_state_fed_back(small_onnx, small_model):
+    """Frame by frame over a simulated sequence, onnxruntime matches torch within the export tolerances."""
+    from lef_export.onnx_export import check_parity, parity_frames
+
+    parity = check_parity(small_model, small_onnx, parity_frames(small_model, 4, seed=5))
+    assert parity.frames == 4
+    assert parity.failures() == [], parity.max_abs
+
+
+def test_a_model_with_another_contract_version_is_refused_naming_both(small_onnx, tmp_path):
+    """The runtime refuses a file whose contract version it does not speak, and says both versions."""
+    proto = onnx.load(str(small_onnx))
+    for prop in proto.metadata_props:
+        if prop.key == "lef.contract_version":
+            prop.value = "99"
+    bad = tmp_path / "v99.onnx"
+    onnx.save(proto, str(bad))
+    with pytest.raises(ContractVersionError) as err:
+        OnnxBackend(bad)
+    assert "'99'" in str(err.value) and repr(c.CONTRACT_VERSION) in str(err.value)
+
+
+@pytest.mark.slow
+def test_export_refuses_to_write_when_parity_fails(small_model, tmp_path, monkeypatch):
+    """With a zero tolerance on a float output that differs by rounding, no file is written."""
+    import lef_export.onnx_export as ox
+
+    monkeypatch.setitem(ox.TOLERANCES, c.BOXES, -1.0)  # nothing can pass
+    out = tmp_path / "m.onnx"
+    with pytest.raises(ox.ExportError, match="not writing"):
+        ox.export_model(small_model, out, parity_count=1)
+    assert not out.exists()
+    assert np.isfinite(ox.TOLERANCES[c.SCORES])
