@@ -46,28 +46,42 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     Column order is `grid.point_features` (x, y, z, intensity, ...). Rows that are not finite, or lie
     outside [x_min, x_max) x [y_min, y_max) x [z_min, z_max), are dropped and counted. Inside a pillar
     the points nearest to the sensor (BEV distance to the vehicle origin) are kept first; pillars are
-    ranked by their nearest point, so an overflow trims the far field. Ties break by input order.
-    The caller has already checked the dtype and column count (see `Detector.step`).
+    ranked by their nearest point, so an overflow trims the far field. Ties break by input order for
+    points and by cell (row-major) for pillars. Only the first F columns are read (finiteness
+    included). The range is tested in the points' dtype, the cell computed in float64. The caller has
+    already checked the dtype and column count (see `Detector.step`).
     """
     p_cap, s_cap, f = grid.max_pillars, grid.max_points_per_pillar, len(grid.point_features)
     n_in = len(points)
-    finite = np.isfinite(points).all(axis=1)
+    finite = np.isfinite(points[:, :f]).all(axis=1)  # only the columns the model reads
     pts = points[finite]
-    col = np.floor((pts[:, 0] - grid.x_min) / grid.voxel_size)
-    row = np.floor((pts[:, 1] - grid.y_min) / grid.voxel_size)
-    inside = ((col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
-              & (pts[:, 2] >= grid.z_min) & (pts[:, 2] < grid.z_max))
-    pts, row, col = pts[inside], row[inside].astype(np.int64), col[inside].astype(np.int64)
+    # The range test compares exactly, against the bounds as the points' dtype writes them (a float32
+    # -51.2 is at x_min, so in; a float32 51.2 is at x_max, so out). The cell is computed in float64:
+    # float32 arithmetic (NumPy 2 keeps Python-float operands weak) would round points just below
+    # x_max / y_max out of the grid and move points across cell edges.
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    lo = np.array([grid.x_min, grid.y_min, grid.z_min]).astype(pts.dtype)
+    hi = np.array([grid.x_max, grid.y_max, grid.z_max]).astype(pts.dtype)
+    inside = (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1]) & (z >= lo[2]) & (z < hi[2])
+    pts = pts[inside]
+    x, y = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+    # row = floor((y - y_min)/v), col = floor((x - x_min)/v); the clip only catches the float32
+    # rounding of the bounds (a float32 x_min lies a hair below x_min) and a quotient that rounds up
+    # to the cell count for a point just below the upper edge.
+    col = np.clip(np.floor((x - grid.x_min) / grid.voxel_size), 0, grid.cols - 1).astype(np.int64)
+    row = np.clip(np.floor((y - grid.y_min) / grid.voxel_size), 0, grid.rows - 1).astype(np.int64)
 
     cell = row * grid.cols + col
-    dist = np.hypot(pts[:, 0], pts[:, 1])
+    dist = np.hypot(x, y)
     order = np.lexsort((dist, cell))  # by cell, then nearest first; stable for ties
     cell_sorted = cell[order]
-    starts = np.flatnonzero(np.r_[True, cell_sorted[1:] != cell_sorted[:-1]])
+    first_of_cell = np.ones(len(cell_sorted), dtype=bool)  # empty when no point is inside
+    first_of_cell[1:] = cell_sorted[1:] != cell_sorted[:-1]
+    starts = np.flatnonzero(first_of_cell)
     counts = np.diff(np.r_[starts, len(cell_sorted)])
     rank = np.arange(len(cell_sorted)) - np.repeat(starts, counts)  # rank inside the pillar
 
-    pillar_order = np.argsort(dist[order][starts], kind="stable")  # pillars by nearest point
+    pillar_order = np.argsort(dist[order][starts], kind="stable")  # pillars by nearest point, then cell
     n_pillars = len(starts)
     kept_pillars = pillar_order[:p_cap]
     slot_of_pillar = np.full(n_pillars, -1, dtype=np.int64)
