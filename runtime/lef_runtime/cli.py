@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable
 
@@ -87,12 +88,135 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_model(p: argparse.ArgumentParser, json_help: str = "print the result as one JSON document") -> None:
+    p.add_argument("--model", default=None,
+                   help="a LEF .onnx file (default: the bundled model, lef_runtime/models/lef.onnx)")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
+    p.add_argument("--json", action="store_true", help=json_help + " on stdout (progress stays on stderr)")
+
+
+def _print_json(value: object) -> None:
+    from .io.jsonl import to_jsonable
+
+    print(json.dumps(to_jsonable(value), indent=2, allow_nan=False))
+
+
+def _add_demo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="lef-demo", help="output folder (default ./lef-demo)")
+    p.add_argument("--seed", type=int, default=7, help="simulated validation sequence (default 7)")
+    p.add_argument("--frames", type=int, default=40, help="frames to simulate (default 40)")
+    _add_model(p, "print the summary")
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from .demo import format_summary, run_demo
+
+    summary = run_demo(args.out, seed=args.seed, frames=args.frames, model=args.model, threads=args.threads)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(format_summary(summary))
+    return 0
+
+
+def _add_detect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", help="an MCAP file (ROS2, ROS1, Foxglove), or a file or folder of KITTI .bin, "
+                   "nuScenes .pcd.bin or .pcd point clouds")
+    p.add_argument("-o", "--output", required=True,
+                   help="the .mcap file to write (SceneUpdate boxes, points, poses in the vehicle frame)")
+    p.add_argument("--jsonl", default=None, help="also write one JSON Lines record per input frame")
+    p.add_argument("--png-dir", default=None, help="also draw a BEV picture of every frame into this folder")
+    p.add_argument("--points-topic", default=None, help="MCAP point cloud topic (default: found by schema)")
+    p.add_argument("--pose-topic", default=None, help="MCAP tf or odometry topic (default: found by schema)")
+    p.add_argument("--extrinsic", default=None,
+                   help='sensor-to-vehicle: "x,y,z,roll,pitch,yaw" (metres, radians) or a path to a 4x4 '
+                   "text or .npy file (default: the recording's /tf_static, else --sensor-height)")
+    p.add_argument("--sensor-height", type=float, default=None,
+                   help="sensor height above the vehicle origin in metres, where no extrinsic is known")
+    p.add_argument("--pose-file", default=None, help="KITTI pose file for point cloud files and folders")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="detection score threshold (default: the model's)")
+    p.add_argument("--nms-iou", type=float, default=None, help="per-class rotated-BEV NMS at this IoU "
+                   "(default: off)")
+    _add_model(p, "print the summary")
+
+
+def _run_detect(args: argparse.Namespace) -> int:
+    from .detect import format_summary, run_detect
+
+    summary = run_detect(args.input, args.output, jsonl=args.jsonl, png_dir=args.png_dir,
+                         points_topic=args.points_topic, pose_topic=args.pose_topic, extrinsic=args.extrinsic,
+                         sensor_height=args.sensor_height, pose_file=args.pose_file,
+                         score_threshold=args.score_threshold, nms_iou=args.nms_iou, model=args.model,
+                         threads=args.threads)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(format_summary(summary))
+    if not summary["complete"]:
+        print(f"lef detect: incomplete: {'; '.join(summary['problems'])}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _add_inspect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("model", help="a LEF .onnx file")
+    p.add_argument("--json", action="store_true", help="print the contract and metadata as one JSON document")
+
+
+def _run_inspect(args: argparse.Namespace) -> int:
+    from .inspect_model import format_inspection, inspect_model
+
+    info = inspect_model(args.model)
+    if args.json:
+        _print_json(info)
+    else:
+        print(format_inspection(info))
+    return 0
+
+
+def _add_eval(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", default="0-4",
+                   help="validation seeds: a range or list such as 0-4 or 0,3,7-8 (default 0-4; < 1000000)")
+    p.add_argument("--frames", type=int, default=50, help="frames per sequence (default 50)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="detection score threshold (default: the model's)")
+    p.add_argument("--out", default=None, help="also write the JSON results to this file")
+    _add_model(p, "print the full results and settings")
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate_model, parse_seeds, write_json
+    from .metrics import format_table
+
+    report = evaluate_model(args.model, parse_seeds(args.seeds), args.frames, args.threads,
+                            score_threshold=args.score_threshold)
+    if args.out:
+        write_json(args.out, report)
+    if args.json:
+        _print_json(report)
+    else:
+        settings = report["settings"]
+        print(f"lef eval: model {settings['model']}, seeds {args.seeds}, {settings['frames']} frames each "
+              f"(ground truth inside the model's grid)")
+        print(format_table(report["results"]))
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0
+
+
 Adder = Callable[[argparse.ArgumentParser], None]
 Runner = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
     "train": ("train a model on the simulator (needs the train extra)", _add_train, _run_train),
     "export": ("export a checkpoint to parity-checked ONNX (train extra)", _add_export, _run_export),
     "simulate": ("write a simulated sequence as an MCAP recording", _add_simulate, _run_simulate),
+    "demo": ("run the model over a simulated sequence: summary, AP, MCAP, JSON Lines, BEV picture",
+             _add_demo, _run_demo),
+    "detect": ("detect objects in a recording (MCAP, KITTI/nuScenes/PCD files); write MCAP, JSON Lines, PNG",
+               _add_detect, _run_detect),
+    "inspect": ("show a model file's contract and metadata", _add_inspect, _run_inspect),
+    "eval": ("Waymo-style AP/APH of a model on simulated validation sequences", _add_eval, _run_eval),
 }
 
 
