@@ -22,18 +22,20 @@ from lef_runtime import contract as c
 from lef_runtime.contract import ModelMetadata
 from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
+from lef_runtime.parity import output_differences
 from lef_runtime.sim import simulate_sequence
 from lef_runtime.voxelize import voxelize
 from onnxscript import optimizer
 
 OPSET = 18
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
-# Per-output tolerance (max |onnxruntime - torch|) and why:
+# Bounds on lef_runtime.parity.output_differences(onnxruntime, torch) per frame, and why:
 TOLERANCES = {
-    c.BOXES: 2e-3,  # metres/radians: float32 reassociation in fused kernels, box centres up to ~50 m
-    c.SCORES: 1e-4,  # sigmoid outputs in [0, 1]
-    c.NEXT_HISTORY_FEATURES: 2e-3,  # late-stage features of magnitude ~1-10 after 10+ layers
-    c.LABELS: 0, c.BOX_VALID: 0, c.NEXT_HISTORY_COORDS: 0, c.NEXT_HISTORY_VALID: 0,  # discrete: exact
+    "boxes": 2e-3,  # metres/radians: float32 reassociation in fused kernels, box centres up to ~50 m
+    "scores": 1e-4,  # sigmoid outputs in [0, 1]
+    "unmatched_box_score": 0.051,  # a box on one side only must sit at the validity threshold (0.05)
+    "history_features": 2e-3,  # late-stage features of magnitude ~1-10 after 10+ layers
+    "history_cells_differing": 4,  # cells whose foreground score sits at the state threshold
 }
 
 
@@ -43,13 +45,13 @@ class ExportError(ModelError):
 
 @dataclass(frozen=True)
 class Parity:
-    """Max |onnxruntime - torch| per output over the parity frames, and the worst frame."""
+    """The largest of each `output_differences` measure over the parity frames."""
 
     max_abs: dict[str, float]
     frames: int
 
     def failures(self) -> list[str]:
-        return [f"{name}: max |diff| {self.max_abs[name]:.3g} > {tol:g}"
+        return [f"{name}: {self.max_abs[name]:.3g} > {tol:g}"
                 for name, tol in TOLERANCES.items() if self.max_abs[name] > tol]
 
 
@@ -90,13 +92,12 @@ def check_parity(model: LEF, onnx_path: str | Path, frames: list[dict[str, np.nd
     options.intra_op_num_threads = threads
     session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
     backend = TorchBackend(model)
-    worst = dict.fromkeys(c.OUTPUT_NAMES, 0.0)
+    worst = dict.fromkeys(TOLERANCES, 0.0)
     for inputs in frames:
         want = backend.step(inputs)
         got = dict(zip(c.OUTPUT_NAMES, session.run(list(c.OUTPUT_NAMES), inputs), strict=True))
-        for name in c.OUTPUT_NAMES:
-            diff = np.abs(got[name].astype(np.float64) - want[name].astype(np.float64))
-            worst[name] = max(worst[name], float(diff.max()) if diff.size else 0.0)
+        for name, diff in output_differences(got, want).items():
+            worst[name] = max(worst[name], diff)
     return Parity(worst, len(frames))
 
 

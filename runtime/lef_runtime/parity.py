@@ -1,0 +1,62 @@
+"""Order-insensitive comparison of two runs of the graph (onnxruntime against torch, or a loop against a
+reference). Top-M and top-K selections may order near-equal scores differently in two libraries, so
+boxes are matched by label and value, and history tokens by their cell, before values are compared."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from . import contract as c
+
+
+def box_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Match valid boxes greedily (highest reference score first, same label, closest values).
+
+    Returns max |box diff|, max |score diff| over matched pairs, and `unmatched_score`: the highest score
+    of a box present in only one of the two (0 if none) - a box may appear on one side only when its
+    score sits at the graph's validity threshold.
+    """
+    gv, wv = got[c.BOX_VALID], want[c.BOX_VALID]
+    gb, gs, gl = got[c.BOXES][gv], got[c.SCORES][gv], got[c.LABELS][gv]
+    wb, ws, wl = want[c.BOXES][wv], want[c.SCORES][wv], want[c.LABELS][wv]
+    cost = np.maximum(np.abs(wb[:, None, :].astype(np.float64) - gb[None].astype(np.float64)).max(-1),
+                      np.abs(ws[:, None].astype(np.float64) - gs[None]))  # (W, G)
+    cost[wl[:, None] != gl[None]] = np.inf
+    used = np.zeros(len(gb), bool)
+    box_diff = score_diff = unmatched = 0.0
+    for i in np.argsort(-ws, kind="stable"):
+        row = np.where(used, np.inf, cost[i]) if len(gb) else np.array([np.inf])
+        j = int(np.argmin(row))
+        if not np.isfinite(row[j]) or row[j] > 1.0:  # nothing close: present in the reference only
+            unmatched = max(unmatched, float(ws[i]))
+            continue
+        used[j] = True
+        box_diff = max(box_diff, float(np.abs(wb[i].astype(np.float64) - gb[j]).max()))
+        score_diff = max(score_diff, float(abs(float(ws[i]) - float(gs[j]))))
+    if (~used).any():
+        unmatched = max(unmatched, float(gs[~used].max()))
+    return {"boxes": box_diff, "scores": score_diff, "unmatched_box_score": unmatched}
+
+
+def history_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray],
+                        feature_key: str = c.NEXT_HISTORY_FEATURES, coord_key: str = c.NEXT_HISTORY_COORDS,
+                        valid_key: str = c.NEXT_HISTORY_VALID) -> dict[str, float]:
+    """Match valid history tokens by cell: max |feature diff| over common cells, and the number of cells
+    kept by only one side (tokens whose foreground score sits at the threshold)."""
+
+    def by_cell(out: Mapping[str, np.ndarray]) -> dict[tuple[int, int], np.ndarray]:
+        valid = out[valid_key]
+        return {(int(r), int(q)): f for (r, q), f in zip(out[coord_key][valid], out[feature_key][valid],
+                                                         strict=True)}
+
+    g, w = by_cell(got), by_cell(want)
+    common = g.keys() & w.keys()
+    diff = max((float(np.abs(g[k].astype(np.float64) - w[k]).max()) for k in common), default=0.0)
+    return {"history_features": diff, "history_cells_differing": float(len(g.keys() ^ w.keys()))}
+
+
+def output_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Every difference measure between two frames' graph outputs (see the two functions above)."""
+    return box_differences(got, want) | history_differences(got, want)
