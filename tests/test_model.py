@@ -110,5 +110,19 @@ def test_a_few_optimisation_steps_on_one_sample_lower_the_loss():
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
     assert losses[-1] < 0.7 * losses[0], losses
+
+
+@pytest.mark.slow
+def test_paper_config_builds_and_runs_a_forward_pass():
+    """The paper-scale config (164 m square, 0.32 m pillars, d = 128) runs a frame with finite outputs."""
+    from lef_model import paper_config
+
+    cfg = paper_config()
+    model = LEF(cfg).eval()
+    assert cfg.grid.rows == cfg.grid.cols == 512 and cfg.d_model == 128 and cfg.window == 10
+    with torch.no_grad():
+        out = model.step(frame_inputs(cfg, random_points(np.random.default_rng(4), 60000, extent=80.0)))
+    assert out[c.NEXT_HISTORY_FEATURES].shape == (cfg.grid.history_size, 128)
+    assert all(torch.isfinite(v.float()).all() for v in out.values())
