@@ -8,8 +8,10 @@ from torch import Tensor, nn
 
 
 class PillarFeatureNet(nn.Module):
-    """Per point: the raw features, offsets to the pillar's point mean (x, y, z) and to the pillar centre
-    (x, y); linear-norm-ReLU; max over the pillar's valid points. Padded points and pillars give 0.
+    """Per point: z, intensity (and any further channel, such as the time lag), offsets to the pillar's
+    point mean (x, y, z) and to the pillar centre (x, y); linear-norm-ReLU; max over the pillar's valid
+    points. Padded points and pillars give 0. Absolute x and y enter only through these offsets and the
+    pillar's cell, so the network is translation-equivariant in BEV: it trains on crops of the grid.
 
     points (P, S, F), num_points (P,), coords (P, 2) -> (P, out_dim)
     """
@@ -17,7 +19,7 @@ class PillarFeatureNet(nn.Module):
     def __init__(self, grid: Grid, out_dim: int) -> None:
         super().__init__()
         self.grid = grid
-        in_dim = len(grid.point_features) + 5
+        in_dim = len(grid.point_features) - 2 + 5
         self.layer = nn.Sequential(nn.Linear(in_dim, out_dim), nn.LayerNorm(out_dim), nn.ReLU())
 
     def forward(self, points: Tensor, num_points: Tensor, coords: Tensor) -> Tensor:
@@ -29,7 +31,7 @@ class PillarFeatureNet(nn.Module):
         mean = pts[..., :3].sum(dim=1) / count  # (P, 3)
         centre = torch.stack([g.x_min + (coords[:, 1].to(pts.dtype) + 0.5) * g.voxel_size,
                               g.y_min + (coords[:, 0].to(pts.dtype) + 0.5) * g.voxel_size], dim=1)
-        scaled = torch.cat([pts[..., :3], pts[..., 3:4] / g.intensity_scale, pts[..., 4:]], dim=-1)
+        scaled = torch.cat([pts[..., 2:3], pts[..., 3:4] / g.intensity_scale, pts[..., 4:]], dim=-1)
         feats = torch.cat([scaled, pts[..., :3] - mean[:, None], pts[..., :2] - centre[:, None]], dim=-1)
         x = self.layer(feats)  # (P, S, C), >= 0 after the ReLU, finite since padding was zeroed
         x = (x * point_valid[..., None].to(x.dtype)).amax(dim=1)  # (P, C); padded points give 0
