@@ -1,0 +1,78 @@
+"""Training: FrameDrop, crops, checkpoints that resume, and torchrun data parallel."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from lef_model.checkpoint import load_checkpoint
+from lef_model.data import SequenceSampler, frame_drop
+from lef_model.train import TrainConfig, train
+from lef_runtime import contract as c
+from lef_runtime.geometry import relative_pose
+from model_fixtures import small_config
+
+
+def _tiny_train_config(steps: int) -> TrainConfig:
+    return TrainConfig(model=small_config(), steps=steps, accumulate=1, warmup=1, frames_per_sequence=6,
+                       samples_per_sequence=3, history_window=3, crop=3.2, crop_pillars=128, crop_history=32,
+                       crop_coarse=(64, 32), threads=1, checkpoint_every=1)
+
+
+def test_frame_drop_draws_a_random_number_of_earlier_frames_not_necessarily_adjacent():
+    """FrameDrop gives 0..max earlier frames from the window, sorted, ending at the target; lengths vary."""
+    rng = np.random.default_rng(0)
+    lengths, gaps = set(), set()
+    for _ in range(200):
+        idx = frame_drop(rng, 10, 3, 6)
+        assert idx[-1] == 10 and idx == sorted(set(idx)) and all(4 <= i < 10 for i in idx[:-1])
+        lengths.add(len(idx))
+        gaps.update(np.diff(idx).tolist())
+    assert lengths == {1, 2, 3, 4}
+    assert max(gaps) > 1
+
+
+def test_crop_passes_keep_the_ego_motion_consistent():
+    """Shifting both frames by the crop offset conjugates prev_from_cur: crop points map like world points."""
+    cfg = small_config()
+    sampler = SequenceSampler(1_000_123, 6, cfg)
+    centre = (2.0, -1.0)
+    passes = sampler.passes([2, 4], centre)
+    prev, cur = sampler.frames[2], sampler.frames[4]
+    m = passes[1].inputs[c.PREV_FROM_CUR].astype(np.float64)
+    p_cur = np.array([1.5, 0.5, 0.0])  # a point in the current vehicle frame
+    p_prev = relative_pose(prev.pose, cur.pose)[:3, :3] @ p_cur + relative_pose(prev.pose, cur.pose)[:3, 3]
+    shift = np.array([*centre, 0.0])
+    got = m[:3, :3] @ (p_cur - shift) + m[:3, 3]
+    assert np.allclose(got, p_prev - shift, atol=1e-4)
+    assert passes[0].inputs[c.DT][0] == 0.0 and abs(passes[1].inputs[c.DT][0] - 0.2) < 1e-6
+
+
+def test_training_writes_a_checkpoint_that_carries_its_config_and_resumes(tmp_path):
+    """Two steps, then a resumed run to four: the log and the step count continue, the model rebuilds."""
+    train(_tiny_train_config(2), tmp_path)
+    model, ckpt = load_checkpoint(tmp_path / "last.pt")
+    assert ckpt["step"] == 2 and model.cfg == small_config()
+    train(_tiny_train_config(4), tmp_path)
+    _, ckpt = load_checkpoint(tmp_path / "last.pt")
+    assert ckpt["step"] == 4
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) for r in log)
+    assert not torch.equal(next(iter(model.state_dict().values())),
+                           next(iter(load_checkpoint(tmp_path / "last.pt")[0].state_dict().values())))
+
+
+@pytest.mark.slow
+def test_torchrun_data_parallel_trains_with_two_processes(tmp_path):
+    """`torchrun --nproc_per_node 2 ... lef train` (gloo) runs two ranks to a common checkpoint."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+           "-m", "lef_runtime.cli", "train", str(tmp_path / "ddp"), "--steps", "2", "--threads", "1"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    _, ckpt = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    assert ckpt["step"] == 2
