@@ -1,0 +1,47 @@
+"""Write a metrics summary into an exported model's `lef.training` metadata (the graph is untouched).
+
+    python -m lef_export.annotate MODEL.onnx EVAL.json [EVAL_NAME]
+
+EVAL.json is what `lef eval --json --out` writes; its LEVEL_1/LEVEL_2 3D AP and APH per class join the
+existing training summary under `metrics` (or `metrics_<EVAL_NAME>`).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import onnx
+from lef_runtime.contract import CLASS_NAMES
+
+
+def metrics_summary(results: dict) -> dict:
+    """{class: {level: {ap_3d, aph_3d}}} rounded, plus the evaluation settings, from `lef eval` JSON."""
+    classes = results["results"]["classes"]
+    return {"settings": results.get("settings", {}),
+            **{name: {level: {k: (None if v[k] is None else round(v[k], 4)) for k in ("ap_3d", "aph_3d")}
+                      for level, v in classes[name].items()} for name in CLASS_NAMES if name in classes}}
+
+
+def annotate(path: str | Path, key: str, value: dict) -> None:
+    proto = onnx.load(str(path))
+    props = {p.key: p for p in proto.metadata_props}
+    training = json.loads(props["lef.training"].value) if "lef.training" in props else {}
+    training[key] = value
+    if "lef.training" in props:
+        props["lef.training"].value = json.dumps(training)
+    else:
+        proto.metadata_props.add(key="lef.training", value=json.dumps(training))
+    onnx.checker.check_model(proto, full_check=True)
+    onnx.save(proto, str(path))
+
+
+def main(argv: list[str]) -> None:
+    model, eval_json = argv[0], argv[1]
+    key = f"metrics_{argv[2]}" if len(argv) > 2 else "metrics"
+    annotate(model, key, metrics_summary(json.loads(Path(eval_json).read_text())))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
