@@ -67,7 +67,8 @@ def iter_records(path: Path) -> Iterator[Schema | Channel | Message | Skipped]:
     Streams (reads each record once, never seeks). Raises UnsupportedRecordingError (before the first
     record) when the file does not start with the MCAP magic, TruncatedRecordingError where the file
     ends before its footer: every record before the cut has been yielded by then. A chunk that cannot
-    be unpacked (corrupt, unknown compression) is yielded as `Skipped`.
+    be unpacked (corrupt, unknown compression, or its uncompressed CRC does not match where the writer
+    stored one) is yielded as `Skipped`.
     """
     with open(path, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
@@ -109,7 +110,7 @@ def _parse(opcode: int, body: bytes) -> Iterator[Schema | Channel | Message | Sk
         elif opcode == Opcode.MESSAGE:
             yield Message.read(stream, len(body))
         else:
-            yield from breakup_chunk(Chunk.read(stream))
+            yield from breakup_chunk(Chunk.read(stream), validate_crc=True)  # a flipped byte is caught
     except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct, zstd, lz4 or mcap; counted
         yield Skipped(f"unreadable {Opcode(opcode).name.lower()} record ({type(error).__name__})")
 
@@ -341,11 +342,11 @@ class McapRecording:
         self._opened = ReadReport()  # what opening skipped and warned; every frames() report starts from it
         if pose_file is not None:
             self._opened.warnings.append(f"pose_file {pose_file} ignored: MCAP poses come from the recording")
-        topics, samples, truncated = self._scan()
+        topics, samples, damage = self._scan()
         self.topics = topics
         listing = {t: info.schema for t, info in topics.items()}
         clouds = [t for t, info in topics.items() if SCHEMA_KINDS.get(info.schema) == "cloud"]
-        where = f" (the file is truncated: {truncated})" if truncated else ""
+        where = f" ({'; '.join(damage)})" if damage else ""
         if points_topic is None and not clouds:
             raise TopicNotFoundError(str(path), "point cloud topic" + where, listing)
         if points_topic is not None and points_topic not in clouds:
@@ -361,15 +362,19 @@ class McapRecording:
     def _fresh_report(self) -> ReadReport:
         return ReadReport(skipped=dict(self._opened.skipped), warnings=list(self._opened.warnings))
 
-    def _scan(self) -> tuple[dict[str, TopicInfo], dict[str, list[TransformSample]], str | None]:
-        """Topics with their message counts and the transform samples of every tf / odometry topic."""
+    def _scan(self) -> tuple[dict[str, TopicInfo], dict[str, list[TransformSample]], list[str]]:
+        """Topics with their message counts, the transform samples of every tf / odometry topic, and what
+        damage the file showed (a cut, unreadable records), to explain a topic that is not found."""
         topics: dict[str, TopicInfo] = {}
         samples: dict[str, list[TransformSample]] = {}
         decoders = Decoders()
+        unreadable: list[str] = []
+        damage: list[str] = []
         try:
             for item in iter_messages(self.path, None):
                 if isinstance(item, Skipped):
-                    continue  # counted again by the frames pass
+                    unreadable.append(item.reason)  # counted again by the frames pass
+                    continue
                 channel, schema, message = item
                 info = topics.setdefault(channel.topic, TopicInfo(schema.name if schema else "",
                                                                   schema.encoding if schema else ""))
@@ -386,8 +391,10 @@ class McapRecording:
                     continue
                 samples.setdefault(channel.topic, []).extend(found)
         except TruncatedRecordingError as error:
-            return topics, samples, str(error)
-        return topics, samples, None
+            damage.append(f"the file is truncated: {error}")
+        if unreadable:
+            damage.append(f"{len(unreadable)} unreadable records skipped, the first: {unreadable[0]}")
+        return topics, samples, damage
 
     def _pose_topics(self, pose_topic: str | None, topics: dict[str, TopicInfo],
                      listing: dict[str, str]) -> list[str]:
