@@ -205,6 +205,46 @@ def _run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_bench(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", type=int, default=30, help="timed frames (default 30)")
+    p.add_argument("--warmup", type=int, default=5, help="untimed frames before them (default 5)")
+    p.add_argument("--real", default=None, help="also time a real recording (anything `lef detect` reads), "
+                   "reading and decoding included")
+    p.add_argument("--stacking", action="store_true",
+                   help="compare with early-to-early point stacking at 3, 6 and 9 frames of history (torch)")
+    p.add_argument("--variants", action="store_true", help="time fp16 and int8 variants of the graph")
+    p.add_argument("--variants-ap", action="store_true",
+                   help="also evaluate each variant's 3D AP on validation seeds 0-1 (implies --variants)")
+    p.add_argument("--variants-dir", default=None,
+                   help="where the variants are written (default: a new temporary folder, kept)")
+    p.add_argument("--torch", action="store_true", help="compare with PyTorch eager on the same weights")
+    p.add_argument("--checkpoint", default=None,
+                   help="the checkpoint of the model's weights (default: lef_model/weights/lef.pt)")
+    p.add_argument("--plot", default=None,
+                   help="draw latency against history length, LEF and point stacking, into this PNG "
+                   "(implies --stacking)")
+    _add_model(p, "print every figure")
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from .bench import BUNDLED_CHECKPOINT, format_bench, plot_history, run_bench
+
+    report = run_bench(args.model, threads=args.threads, frames=args.frames, warmup=args.warmup,
+                       real=args.real, stacking=args.stacking or bool(args.plot), variants=args.variants,
+                       variants_ap=args.variants_ap,
+                       variants_dir=args.variants_dir, torch=args.torch,
+                       checkpoint=args.checkpoint or BUNDLED_CHECKPOINT)
+    if args.plot:
+        report["plot"] = str(plot_history(report, args.plot))
+    if args.json:
+        _print_json(report)
+    else:
+        print(format_bench(report))
+        if args.plot:
+            print(f"wrote {args.plot}")
+    return 0
+
+
 Adder = Callable[[argparse.ArgumentParser], None]
 Runner = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
@@ -217,6 +257,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
                _add_detect, _run_detect),
     "inspect": ("show a model file's contract and metadata", _add_inspect, _run_inspect),
     "eval": ("Waymo-style AP/APH of a model on simulated validation sequences", _add_eval, _run_eval),
+    "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",
+              _add_bench, _run_bench),
 }
 
 

@@ -1,0 +1,701 @@
+"""`lef bench`: latency, throughput, memory and arithmetic of the per-frame graph on this machine.
+
+Every section is a plain function returning a JSON-ready dict; `run_bench` calls the ones asked for
+and `format_bench` prints them. The standard input is a fixed simulated validation sequence of
+64-beam frames (~100k points each) run through the real `Detector` loop, the state fed back, after
+warm-up. Latencies come from `Diagnostics.latency_ms`.
+
+Sections that measure memory run in a fresh spawned process each (`isolate=True`), so each peak
+resident set (`ru_maxrss`) belongs to one configuration only; with `isolate=False` they run in this
+process and the peak is this process's high-water mark so far.
+
+Limits: the multiply-add count and the variants need the `onnx` package (the train extra); --torch and
+--stacking need torch (imported lazily, in the child process). Point stacking is exported here rather
+than by `lef_export.export_model`, whose parity frames are voxelized without the time-lag channel.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import multiprocessing
+import os
+import platform
+import resource
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from . import contract as c
+from .backend import OnnxBackend
+from .detector import BUNDLED_MODEL, Detector, Diagnostics
+from .errors import InputError, LefError
+from .evaluation import percentiles
+from .sim import SimConfig, iter_sequence
+from .stacking import stack_sweeps
+from .voxelize import voxelize
+
+BENCH_SEED = 7  # the fixed simulated validation sequence (training uses seeds >= 1,000,000)
+HISTORIES = (3, 6, 9)  # frames of history at which LEF and point stacking are compared
+_LEF_MODEL = importlib.util.find_spec("lef_model")  # located, not imported (it imports torch)
+# the weights of the bundled model, where the train extra is installed
+BUNDLED_CHECKPOINT = (Path(_LEF_MODEL.origin).parent / "weights" / "lef.pt"
+                      if _LEF_MODEL and _LEF_MODEL.origin else None)
+MATMUL_SIZE = 1024  # the reference matrix product: (n x n) @ (n x n) float32
+# ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
+FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
+AP_SEEDS = (0, 1)  # validation seeds `--variants-ap` evaluates on
+REAL_TIME_MS = 100.0  # 10 Hz
+
+RawFrame = tuple[np.ndarray, np.ndarray | None, float]  # points, pose, timestamp
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident set in MiB (ru_maxrss: KiB on Linux, bytes on macOS)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 2**10
+
+
+def _measured(fn: Callable[..., dict], args: tuple) -> dict:
+    try:
+        result = fn(*args)
+    except LefError as error:  # re-raised as the base class: subclasses' constructors do not unpickle
+        raise LefError(str(error)) from None
+    result["peak_rss_mib"] = peak_rss_mib()
+    return result
+
+
+def run_isolated(fn: Callable[..., dict], *args: Any, isolate: bool = True) -> dict:
+    """`fn(*args)` with "peak_rss_mib" and "isolated" added; in a fresh spawned process when isolate."""
+    if not isolate:
+        return {**_measured(fn, args), "isolated": False}
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return {**pool.submit(_measured, fn, args).result(), "isolated": True}
+
+
+def _progress(message: str) -> None:
+    print(f"lef bench: {message}", file=sys.stderr, flush=True)
+
+
+def machine_info(threads: int) -> dict:
+    """Platform, CPU, library versions, threads and the load average when the run began."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {"platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(), "cpus_usable": usable,
+            "load_average_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+            "python": platform.python_version(), "numpy": np.__version__, "onnxruntime": ort.__version__,
+            "threads": threads}
+
+
+def standard_frames(count: int, seed: int = BENCH_SEED, config: SimConfig | None = None) -> list[RawFrame]:
+    """`count` consecutive frames of the simulated validation sequence `seed` as (points, pose, timestamp)."""
+    return [(f.points, f.pose, f.timestamp) for f in iter_sequence(seed, count, config or SimConfig())]
+
+
+def _stages(samples: Sequence[dict[str, float]]) -> dict[str, dict[str, float | None]]:
+    """{stage: {"p50", "p90"}} over per-frame {stage: ms} samples."""
+    return {stage: percentiles([s[stage] for s in samples]) for stage in samples[0]} if samples else {}
+
+
+def loop_stats(diagnostics: Sequence[Diagnostics], read_ms: Sequence[float] | None = None) -> dict:
+    """Latency p50/p90 per stage (read first when given), frames per second, pillars and history tokens."""
+    samples = [dict(d.latency_ms) for d in diagnostics]
+    if read_ms is not None:
+        samples = [{"read": r, **s} for r, s in zip(read_ms, samples, strict=True)]
+    total_s = sum(d.latency_ms["total"] for d in diagnostics) / 1e3
+    pillars = float(np.mean([d.pillars for d in diagnostics]))
+    history = float(np.mean([d.history_size for d in diagnostics]))
+    stats = {
+        "frames": len(diagnostics),
+        "latency_ms": _stages(samples),
+        "fps": len(diagnostics) / total_s if total_s > 0 else None,  # timed frames / their Detector.step time
+        "points_per_frame": float(np.mean([d.points_in for d in diagnostics])),
+        "pillars_per_frame": pillars,
+        "pillars_dropped_per_frame": float(np.mean([d.pillars_dropped for d in diagnostics])),
+        "history_tokens_per_step": history,
+        "pillars_per_history_token": pillars / history if history else None,
+        "resets": sum(d.reset for d in diagnostics),
+    }
+    if read_ms is not None:
+        total_with_read = total_s + sum(read_ms) / 1e3
+        stats["fps_with_read"] = len(diagnostics) / total_with_read if total_with_read > 0 else None
+    return stats
+
+
+# ---------------------------------------------------------------- sections (each runs in one process)
+
+
+def _lef_at_history(detector: Detector, frames: Sequence[RawFrame], history: int, repeats: int) -> dict:
+    """Detector.step latency of frame `history` with exactly `history` frames of state, `repeats` times."""
+    detector.reset()
+    for points, pose, t in frames[:history]:
+        detector.step(points, pose, t)
+    state = detector.state
+    diagnostics = []
+    for _ in range(repeats + 1):  # the first repeat warms the restored state's buffers
+        detector.restore(state)
+        diagnostics.append(detector.step(*frames[history]).diagnostics)
+    return {"history": history, "history_tokens": diagnostics[-1].history_size,
+            "latency_ms": _stages([d.latency_ms for d in diagnostics[1:]])}
+
+
+def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, timed: int, threads: int,
+                  histories: Sequence[int] = ()) -> dict:
+    """The Detector loop over frames[:warmup + timed] (the first `warmup` untimed), then LEF at each
+    history length h: frame h stepped `timed` times from the state after frames 0..h-1."""
+    detector = Detector(model, threads=threads)
+    diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
+    result = loop_stats(diagnostics[warmup:])
+    result["warmup"] = warmup
+    result["by_history"] = [_lef_at_history(detector, frames, h, timed) for h in histories]
+    return result
+
+
+def real_loop(model: str | None, path: str, frames: int, warmup: int, threads: int) -> dict:
+    """The Detector loop over the first `warmup + frames` clouds of a recording, reading timed per frame."""
+    from .io.readers import open_recording
+
+    recording = open_recording(path)
+    detector = Detector(model, threads=threads)
+    iterator = recording.frames()
+    diagnostics, read_ms = [], []
+    for _ in range(warmup + frames):
+        start = time.perf_counter()
+        frame = next(iterator, None)
+        if frame is None:
+            break
+        read_ms.append(1e3 * (time.perf_counter() - start))
+        diagnostics.append(detector.step(frame.points, frame.pose, frame.timestamp).diagnostics)
+    if len(diagnostics) <= warmup:
+        raise InputError("real", f"a recording of more than {warmup} frames (the warm-up)",
+                         f"{len(diagnostics)} frames in {path}")
+    result = loop_stats(diagnostics[warmup:], read_ms[warmup:])
+    result.update(warmup=warmup, recording=str(path), format=recording.format)
+    return result
+
+
+def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads: int) -> dict:
+    """Point stacking of all `frames` into the last one's frame, then voxelize and graph, `repeats` times
+    (after one untimed run): latency per stage and what the pillar capacity dropped."""
+    backend = OnnxBackend(model, threads=threads)
+    grid = backend.metadata.grid
+    fixed = {**grid.empty_state(), c.PREV_FROM_CUR: np.eye(4, dtype=np.float32),
+             c.DT: np.zeros(1, dtype=np.float32)}
+    points, poses, stamps = ([f[i] for f in frames] for i in range(3))
+    samples = []
+    for _ in range(repeats + 1):
+        start = time.perf_counter()
+        stacked = stack_sweeps(points, poses, stamps)
+        stacked_at = time.perf_counter()
+        pillars = voxelize(stacked, grid)
+        voxelized = time.perf_counter()
+        backend.step({**pillars.as_inputs(), **fixed})
+        done = time.perf_counter()
+        samples.append({"stack": 1e3 * (stacked_at - start), "voxelize": 1e3 * (voxelized - stacked_at),
+                        "graph": 1e3 * (done - voxelized), "total": 1e3 * (done - start)})
+    return {"history": len(frames) - 1, "latency_ms": _stages(samples[1:]),
+            "points_stacked": pillars.points_in, "points_kept": pillars.points_kept,
+            "points_dropped": {"out_of_range": pillars.dropped_out_of_range,
+                               "point_overflow": pillars.dropped_point_overflow,
+                               "pillar_overflow": pillars.dropped_pillar_overflow},
+            "pillars": pillars.num_pillars, "pillars_dropped": pillars.pillars_dropped}
+
+
+def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads: int) -> dict:
+    """The Detector loop driving the PyTorch reference (eager, `threads` intra-op threads)."""
+    import torch
+    from lef_model.backend import TorchBackend
+    from lef_model.checkpoint import load_checkpoint
+
+    torch.set_num_threads(threads)
+    torch.set_num_interop_threads(1)
+    model, _ = load_checkpoint(checkpoint)
+    detector = Detector(TorchBackend(model))
+    diagnostics = [detector.step(*frame).diagnostics for frame in frames]
+    return {**loop_stats(diagnostics[warmup:]), "torch": torch.__version__, "grid": model.cfg.grid.to_dict()}
+
+
+# ---------------------------------------------------------------- arithmetic
+
+
+def _dims(shape: Any) -> list[int] | None:
+    dims = [d.dim_value if d.HasField("dim_value") else None for d in shape.dim]
+    return None if any(d is None or d < 0 for d in dims) else dims
+
+
+def matmul_macs(a: Sequence[int], b: Sequence[int], trans_a: bool = False, trans_b: bool = False) -> int:
+    """Multiply-adds of A @ B: batch (broadcast) x M x K x N; 1-D operands as numpy treats them."""
+    a, b = list(a), list(b)
+    if trans_a:
+        a[-2:] = a[-2:][::-1]
+    if trans_b:
+        b[-2:] = b[-2:][::-1]
+    a = [1, *a] if len(a) == 1 else a
+    b = [*b, 1] if len(b) == 1 else b
+    batch = np.broadcast_shapes(tuple(a[:-2]), tuple(b[:-2]))
+    return int(np.prod(batch, dtype=np.int64)) * a[-2] * a[-1] * b[-1]
+
+
+def graph_macs(model: str | os.PathLike) -> dict:
+    """Multiply-adds per frame of the MatMul and Gemm nodes, from onnx shape inference on the fixed-shape
+    graph: {"macs", "nodes", "unresolved" (nodes whose operand shapes stayed unknown), "method"}."""
+    try:
+        import onnx
+        from onnx import shape_inference
+    except ImportError:
+        return {"skipped": "counting multiply-adds needs the onnx package (pip install 'lef-deploy[train]')"}
+    inferred = shape_inference.infer_shapes(onnx.load(str(model)), data_prop=True)
+    graph = inferred.graph
+    shapes = {v.name: _dims(v.type.tensor_type.shape)
+              for v in (*graph.value_info, *graph.input, *graph.output)}
+    shapes.update({i.name: list(i.dims) for i in graph.initializer})
+    total, nodes, unresolved = 0, 0, []
+    for node in graph.node:
+        if node.op_type not in ("MatMul", "Gemm"):
+            continue
+        nodes += 1
+        a, b = shapes.get(node.input[0]), shapes.get(node.input[1])
+        if a is None or b is None:
+            unresolved.append(node.name or node.output[0])
+            continue
+        attrs = {attr.name: attr.i for attr in node.attribute if attr.name in ("transA", "transB")}
+        total += matmul_macs(a, b, bool(attrs.get("transA", 0)), bool(attrs.get("transB", 0)))
+    return {"macs": total, "nodes": nodes, "unresolved": unresolved,
+            "method": "onnx shape inference: sum of batch*M*K*N over MatMul/Gemm"}
+
+
+def matmul_rate(threads: int, size: int = MATMUL_SIZE, repeats: int = 5) -> dict:
+    """This machine's float32 (size x size) @ (size x size) rate in MAC/s (median of `repeats` after one
+    warm-up): an onnxruntime MatMul session with `threads` intra-op threads when the onnx package is
+    there to build it, else numpy with BLAS limited to `threads` by threadpoolctl, else plain numpy."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((size, size), dtype=np.float32)
+    b = rng.standard_normal((size, size), dtype=np.float32)
+    run, method = _ort_matmul(threads, a, b)
+    limiter = None
+    if run is None:
+        try:
+            from threadpoolctl import threadpool_limits
+
+            limiter = threadpool_limits(limits=threads, user_api="blas")
+            method = f"numpy float32 matmul, BLAS limited to {threads} threads by threadpoolctl"
+        except ImportError:
+            method = "numpy float32 matmul, BLAS threads NOT limited (neither onnx nor threadpoolctl found)"
+
+        def run() -> None:
+            np.matmul(a, b)
+    try:
+        run()
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - start)
+    finally:
+        if limiter is not None:
+            limiter.unregister()
+    return {"macs_per_s": size**3 / float(np.median(times)), "size": size, "method": method,
+            "threads": threads}
+
+
+def _ort_matmul(threads: int, a: np.ndarray, b: np.ndarray) -> tuple[Callable[[], None] | None, str]:
+    try:
+        from onnx import TensorProto, helper
+    except ImportError:
+        return None, ""
+    n = a.shape[0]
+    node = helper.make_node("MatMul", ["a", "b"], ["y"])
+    graph = helper.make_graph([node], "matmul", [helper.make_tensor_value_info(x, TensorProto.FLOAT, [n, n])
+                                                 for x in ("a", "b")],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [n, n])])
+    proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    proto.ir_version = 9
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+    session = ort.InferenceSession(proto.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    feeds = {"a": a, "b": b}
+    return (lambda: session.run(None, feeds)), f"onnxruntime MatMul session, {threads} intra-op threads"
+
+
+# ---------------------------------------------------------------- exports (torch / onnx, lazily imported)
+
+
+def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any, str]:
+    """(ModelConfig, where it came from): the checkpoint's when it exists, else default_config on `grid`."""
+    from lef_model.config import default_config
+
+    if checkpoint is not None and Path(checkpoint).is_file():
+        from lef_model.checkpoint import load_checkpoint
+
+        model, _ = load_checkpoint(checkpoint)
+        return model.cfg, f"checkpoint {checkpoint}"
+    return default_config(grid=grid, d_model=grid.history_dim), "default_config on the model's grid"
+
+
+def export_stacking(base: Any, path: str | os.PathLike, seed: int = 917_000) -> None:
+    """Export `variant_config("early_to_early", base)` with random weights (seed 0) the way lef_export
+    exports a model (opset, dynamo, onnxscript optimiser, metadata, checker) and check onnxruntime
+    against torch on one stacked frame of `seed` (3 sweeps)."""
+    import onnx
+    import torch
+    from lef_export.onnx_export import OPSET, ExportError, _Graph, check_parity, git_revision
+    from lef_model.config import variant_config
+    from lef_model.model import LEF
+    from onnxscript import optimizer
+
+    cfg = variant_config("early_to_early", base)
+    torch.manual_seed(0)
+    model = LEF(cfg).eval()
+    sweeps = standard_frames(3, seed)
+    stacked = stack_sweeps(*([f[i] for f in sweeps] for i in range(3)))
+    frame = {**voxelize(stacked, cfg.grid).as_inputs(), **cfg.grid.empty_state(),
+             c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, dtype=np.float32)}
+    sample = tuple(torch.from_numpy(frame[name]) for name in c.INPUT_NAMES)
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "graph.onnx"
+        torch.onnx.export(_Graph(model).eval(), sample, str(raw), input_names=list(c.INPUT_NAMES),
+                          output_names=list(c.OUTPUT_NAMES), opset_version=OPSET, dynamo=True,
+                          external_data=False, optimize=False, verbose=False)
+        proto = optimizer.optimize(onnx.load(str(raw)), output_size_limit=4096)
+    metadata = c.ModelMetadata(grid=cfg.grid, fusion=cfg.fusion,
+                               foreground_threshold=cfg.foreground_threshold,
+                               training={"note": "random weights: lef bench latency baseline"},
+                               git_revision=git_revision())
+    del proto.metadata_props[:]
+    for key, value in metadata.to_props().items():
+        proto.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(proto, full_check=True)
+    onnx.save(proto, str(path))
+    parity = check_parity(model, path, [frame])
+    if parity.failures():
+        raise ExportError(f"stacking export {path}: onnxruntime differs from torch: {parity.failures()}")
+
+
+def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
+    """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
+    try:
+        import onnx
+    except ImportError:
+        reason = "variants need the onnx package (pip install 'lef-deploy[train]')"
+        return {"fp16": {"skipped": reason}, "int8": {"skipped": reason}}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    source = onnx.load(str(model))
+    stem = Path(model).stem
+    variants: dict[str, dict] = {}
+    try:
+        from onnxruntime.transformers.float16 import DEFAULT_OP_BLOCK_LIST, convert_float_to_float16
+    except ImportError as error:
+        variants["fp16"] = {"skipped": f"onnxruntime.transformers.float16 is not available ({error})"}
+    else:
+        path = out / f"{stem}.fp16.onnx"
+        half = convert_float_to_float16(source, keep_io_types=True,
+                                        op_block_list=sorted({*DEFAULT_OP_BLOCK_LIST, *FP32_OPS}))
+        onnx.save(half, str(path))
+        variants["fp16"] = {"path": str(path), "kept_fp32": list(FP32_OPS)}
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    path = out / f"{stem}.int8.onnx"
+    quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8)
+    quantized = onnx.load(str(path))
+    if not quantized.metadata_props:  # keep the contract metadata the runtime reads
+        for prop in source.metadata_props:
+            quantized.metadata_props.add(key=prop.key, value=prop.value)
+        onnx.save(quantized, str(path))
+    variants["int8"] = {"path": str(path)}
+    return variants
+
+
+# ---------------------------------------------------------------- the whole run
+
+
+def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frames: int = 30, warmup: int = 5,
+              real: str | os.PathLike | None = None, stacking: bool = False, variants: bool = False,
+              variants_ap: bool = False, variants_dir: str | os.PathLike | None = None,
+              torch: bool = False, checkpoint: str | os.PathLike | None = BUNDLED_CHECKPOINT,
+              histories: Sequence[int] = HISTORIES, sim_config: SimConfig | None = None,
+              isolate: bool = True) -> dict:
+    """Every section asked for, JSON-ready: machine, detector (with matmul and MACs), and optionally
+    real, torch, stacking, variants. Each section's dict carries "peak_rss_mib" (see the module doc)."""
+    if frames < 1 or warmup < 0:
+        raise InputError("frames/warmup", "frames >= 1 and warmup >= 0", f"{frames}/{warmup}")
+    if min(histories, default=1) < 1:
+        raise InputError("histories", "history lengths >= 1", str(list(histories)))
+    model_path = str(model or BUNDLED_MODEL)
+    grid = OnnxBackend(model_path, threads=threads).metadata.grid
+    count = max(warmup + frames, max(histories, default=0) + 1)
+    report: dict[str, Any] = {"machine": machine_info(threads), "model": model_path}
+    _progress(f"simulating {count} frames of validation sequence {BENCH_SEED}")
+    sequence = standard_frames(count, BENCH_SEED, sim_config)
+    config = sim_config or SimConfig()
+    report["sequence"] = {"seed": BENCH_SEED, "beams": len(config.beam_elevations_deg()),
+                          "frames": frames, "warmup": warmup}
+    _progress(f"Detector loop: {warmup} warm-up + {frames} timed frames, then LEF after "
+              f"{list(histories)} frames of history")
+    detector = run_isolated(detector_loop, model_path, sequence, warmup, frames, threads, tuple(histories),
+                            isolate=isolate)
+    report["detector"] = detector
+    _progress("counting multiply-adds and timing the reference matrix product")
+    report["arithmetic"] = arithmetic(model_path, threads, detector["latency_ms"]["graph"]["p50"])
+    if real is not None:
+        _progress(f"reading {real}")
+        report["real"] = run_isolated(real_loop, model_path, str(real), frames, warmup, threads,
+                                      isolate=isolate)
+    if torch:
+        if checkpoint is None or not Path(checkpoint).is_file():
+            report["torch"] = {"skipped": f"no checkpoint at {checkpoint}"}
+        else:
+            _progress(f"PyTorch eager on {checkpoint}")
+            eager = run_isolated(torch_loop, str(checkpoint), sequence[:warmup + frames], warmup, threads,
+                                 isolate=isolate)
+            report["torch"] = torch_section(detector, eager, grid)
+    if stacking:
+        report["stacking"] = stacking_section(model_path, grid, sequence, histories, frames, threads,
+                                              checkpoint, isolate)
+    if variants or variants_ap:
+        report["variants"] = variants_section(model_path, sequence[:warmup + frames], warmup, threads,
+                                              variants_dir, variants_ap, isolate)
+    return report
+
+
+def arithmetic(model: str, threads: int, graph_p50_ms: float | None) -> dict:
+    """Multiply-adds per frame, the rate achieved at graph p50, and this machine's matmul rate."""
+    macs = graph_macs(model)
+    peak = matmul_rate(threads)
+    result = {"graph": macs, "matmul": peak}
+    if "macs" in macs and graph_p50_ms:
+        achieved = macs["macs"] / (graph_p50_ms / 1e3)
+        result["achieved_macs_per_s"] = achieved
+        result["share_of_matmul_rate"] = achieved / peak["macs_per_s"]
+    return result
+
+
+def torch_section(onnx_loop: dict, torch_loop_result: dict, grid: c.Grid) -> dict:
+    """Graph p50 of onnxruntime and of PyTorch eager on the same frames, and their ratio."""
+    ort_p50 = onnx_loop["latency_ms"]["graph"]["p50"]
+    torch_p50 = torch_loop_result["latency_ms"]["graph"]["p50"]
+    return {"onnxruntime_graph_p50_ms": ort_p50, "torch_graph_p50_ms": torch_p50,
+            "torch_over_onnxruntime": torch_p50 / ort_p50,
+            "same_grid": torch_loop_result.pop("grid") == grid.to_dict(), "loop": torch_loop_result}
+
+
+def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], histories: Sequence[int],
+                     repeats: int, threads: int, checkpoint: str | os.PathLike | None, isolate: bool) -> dict:
+    """Point stacking (exported with the same backbone and capacities, random weights) at each history
+    length: latency, peak memory, drops; next to LEF's latency after as many frames of state."""
+    base, source = base_config(checkpoint, grid)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "early_to_early.onnx"
+        _progress(f"exporting the point-stacking variant ({source})")
+        export_stacking(base, path)
+        rows = []
+        for h in histories:
+            _progress(f"point stacking: {h} frames of history + the current one")
+            rows.append(run_isolated(stacking_step, str(path), sequence[:h + 1], repeats, threads,
+                                     isolate=isolate))
+    return {"architecture": source, "by_history": rows}
+
+
+def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, threads: int,
+                     out_dir: str | os.PathLike | None, with_ap: bool, isolate: bool) -> dict:
+    """fp16 and int8 graphs: file size and Detector latency; their AP only with with_ap (else the command)."""
+    out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="lef-bench-variants-"))
+    _progress(f"writing fp16 and int8 variants into {out}")
+    made = {"fp32": {"path": model}, **make_variants(model, out)}
+    for name, entry in made.items():
+        if "path" not in entry:
+            continue
+        entry["file_mib"] = os.path.getsize(entry["path"]) / 2**20
+        entry["eval_command"] = f"lef eval --model {entry['path']} --seeds 0-4"
+        _progress(f"variant {name}: Detector loop")
+        try:
+            entry["loop"] = run_isolated(detector_loop, entry["path"], sequence, warmup,
+                                         len(sequence) - warmup, threads, isolate=isolate)
+        except LefError as error:  # a graph onnxruntime cannot open or run on CPU (e.g. no fp16 kernel)
+            made[name] = {"skipped": f"onnxruntime cannot run it: {error}"[:400]}
+    if with_ap:
+        from .evaluation import ap_summary, evaluate_model
+
+        for name, entry in made.items():
+            if "loop" in entry:
+                _progress(f"variant {name}: evaluating on seeds {list(AP_SEEDS)}")
+                entry["ap"] = ap_summary(evaluate_model(entry["path"], AP_SEEDS, threads=threads)["results"])
+    return {"dir": str(out), "variants": made}
+
+
+# ---------------------------------------------------------------- printing and plotting
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+def _ap(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4f}"
+
+
+def _si(value: float) -> str:
+    for unit, scale in (("T", 1e12), ("G", 1e9), ("M", 1e6), ("k", 1e3)):
+        if abs(value) >= scale:
+            return f"{value / scale:.2f} {unit}"
+    return f"{value:.0f} "
+
+
+def _latency_lines(stats: dict, title: str) -> list[str]:
+    lines = [f"{title:<26}{'p50':>9}{'p90':>9}"]
+    for stage, p in stats["latency_ms"].items():
+        label = "total (Detector.step)" if stage == "total" else stage
+        lines.append(f"  {label:<24}{_ms(p['p50']):>9}{_ms(p['p90']):>9}")
+    return lines
+
+
+def format_bench(report: dict) -> str:
+    """The report as a few small tables."""
+    m, d = report["machine"], report["detector"]
+    load = "-" if m["load_average_1m"] is None else f"{m['load_average_1m']:.2f}"
+    seq = report["sequence"]
+    lines = [
+        f"lef bench: {report['model']}",
+        f"machine: {m['platform']}, {m['cpu']}, {m['cpu_count']} CPUs ({m['cpus_usable']} usable), "
+        f"load {load} at start; Python {m['python']}, numpy {m['numpy']}, onnxruntime {m['onnxruntime']}, "
+        f"{m['threads']} threads",
+        f"frames: simulated validation sequence {seq['seed']} ({seq['beams']} beams, "
+        f"{d['points_per_frame']:,.0f} points/frame), {d['frames']} timed after {d['warmup']} warm-up, "
+        f"state fed back",
+        "",
+        *_latency_lines(d, "latency (ms)"),
+    ]
+    total = d["latency_ms"]["total"]["p50"]
+    verdict = "meets" if total is not None and total <= REAL_TIME_MS else "misses"
+    lines += [
+        f"{'frames per second':<26}{d['fps']:.2f} ({verdict} 10 Hz at p50)",
+        f"{'peak resident memory':<26}{d['peak_rss_mib']:.0f} MiB"
+        + ("" if d["isolated"] else " (this process's high-water mark)"),
+        f"{'history tokens per step':<26}{d['history_tokens_per_step']:.0f} next to "
+        f"{d['pillars_per_frame']:.0f} pillars"
+        + (f" ({d['pillars_per_history_token']:.1f}x)" if d["pillars_per_history_token"] else ""),
+    ]
+    a = report["arithmetic"]
+    g, mm = a["graph"], a["matmul"]
+    if "skipped" in g:
+        lines.append(f"{'graph multiply-adds':<26}skipped: {g['skipped']}")
+    else:
+        unresolved = f", {len(g['unresolved'])} unresolved" if g["unresolved"] else ""
+        lines.append(f"{'graph multiply-adds':<26}{_si(g['macs'])}MAC/frame "
+                     f"({g['nodes']} MatMul/Gemm{unresolved})")
+    if "achieved_macs_per_s" in a:
+        lines.append(f"{'achieved at graph p50':<26}{_si(a['achieved_macs_per_s'])}MAC/s "
+                     f"({100 * a['share_of_matmul_rate']:.1f}% of the matmul rate)")
+    lines.append(f"{'matmul rate':<26}{_si(mm['macs_per_s'])}MAC/s ({mm['size']}^3 float32, {mm['method']})")
+    if "real" in report:
+        r = report["real"]
+        lines += ["", f"real recording {r['recording']} ({r['format']}, "
+                      f"{r['points_per_frame']:,.0f} points/frame, {r['frames']} timed, "
+                      f"{r['resets']} resets)",
+                  *_latency_lines(r, "latency (ms)"),
+                  f"{'frames per second':<26}{r['fps']:.2f} ({r['fps_with_read']:.2f} with reading)",
+                  f"{'peak resident memory':<26}{r['peak_rss_mib']:.0f} MiB"]
+    if "torch" in report:
+        t = report["torch"]
+        lines.append("")
+        if "skipped" in t:
+            lines.append(f"PyTorch: skipped: {t['skipped']}")
+        else:
+            note = "" if t["same_grid"] else " (WARNING: the checkpoint's grid differs from the model's)"
+            lines.append(f"graph p50: onnxruntime {_ms(t['onnxruntime_graph_p50_ms'])} ms, PyTorch eager "
+                         f"{t['loop']['torch']} {_ms(t['torch_graph_p50_ms'])} ms: ratio torch/onnxruntime "
+                         f"{t['torch_over_onnxruntime']:.2f}{note}")
+    if "stacking" in report:
+        lines += ["", *format_stacking(report)]
+    if "variants" in report:
+        lines += ["", *format_variants(report["variants"])]
+    return "\n".join(lines)
+
+
+def format_stacking(report: dict) -> list[str]:
+    s = report["stacking"]
+    lef = {row["history"]: row for row in report["detector"].get("by_history", [])}
+    lines = [f"LEF against point stacking (same backbone and capacities; stacking: {s['architecture']})",
+             f"{'history':>7}{'LEF p50':>9}{'stack p50':>10}{'p90':>8}{'(stack/vox/graph)':>22}"
+             f"{'peak MiB':>9}{'points':>10}{'dropped':>9}{'pillars':>8}{'dropped':>8}"]
+    for row in s["by_history"]:
+        p = row["latency_ms"]
+        split = "/".join(_ms(p[k]["p50"]) for k in ("stack", "voxelize", "graph"))
+        dropped = sum(row["points_dropped"][k] for k in ("point_overflow", "pillar_overflow"))
+        mine = lef.get(row["history"])
+        lines.append(f"{row['history']:>7}{_ms(mine['latency_ms']['total']['p50'] if mine else None):>9}"
+                     f"{_ms(p['total']['p50']):>10}{_ms(p['total']['p90']):>8}{split:>22}"
+                     f"{row['peak_rss_mib']:>9.0f}{row['points_stacked']:>10,}{dropped:>9,}{row['pillars']:>8,}"
+                     f"{row['pillars_dropped']:>8,}")
+    lines.append("(ms; dropped points: beyond S per pillar or in pillars beyond P; "
+                 "LEF's total is Detector.step)")
+    return lines
+
+
+def format_variants(v: dict) -> list[str]:
+    lines = [f"graph variants (in {v['dir']})",
+             f"{'variant':<8}{'file MiB':>9}{'graph p50':>10}{'total p50':>10}{'vs fp32':>8}"]
+    base = v["variants"]["fp32"].get("loop", {}).get("latency_ms", {}).get("total", {}).get("p50")
+    for name, e in v["variants"].items():
+        if "loop" not in e:
+            lines.append(f"{name:<8}skipped: {e['skipped']}")
+            continue
+        p = e["loop"]["latency_ms"]
+        ratio = f"{p['total']['p50'] / base:.2f}x" if base else "-"
+        lines.append(f"{name:<8}{e['file_mib']:>9.2f}{_ms(p['graph']['p50']):>10}{_ms(p['total']['p50']):>10}"
+                     f"{ratio:>8}")
+    if any("ap" in e for e in v["variants"].values()):
+        lines.append(f"3D AP LEVEL_1 on seeds {list(AP_SEEDS)}:")
+        for name, e in v["variants"].items():
+            if "ap" in e:
+                cells = ", ".join(f"{cls} {_ap(lv['LEVEL_1']['ap_3d'])}" for cls, lv in e["ap"].items())
+                lines.append(f"  {name:<6}{cells}")
+    else:
+        lines.append("the change in 3D AP: run (or pass --variants-ap for seeds 0-1):")
+        lines += [f"  {e['eval_command']}" for e in v["variants"].values() if "eval_command" in e]
+    return lines
+
+
+def plot_history(report: dict, path: str | os.PathLike) -> Path:
+    """Latency p50 (ms) against history length for LEF and, when measured, point stacking, as a PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6, 4), dpi=100)
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    lef = report["detector"].get("by_history", [])
+    axes.plot([r["history"] for r in lef], [r["latency_ms"]["total"]["p50"] for r in lef], "o-",
+              label="LEF (Detector.step)")
+    stacked = report.get("stacking", {}).get("by_history", [])
+    if stacked:
+        axes.plot([r["history"] for r in stacked], [r["latency_ms"]["total"]["p50"] for r in stacked], "s-",
+                  label="point stacking (stack + voxelize + graph)")
+    axes.axhline(REAL_TIME_MS, color="grey", linestyle=":", label="10 Hz")
+    axes.set_xlabel("frames of history")
+    axes.set_ylabel("latency p50 (ms)")
+    axes.set_ylim(bottom=0)
+    m = report["machine"]
+    axes.set_title(f"{Path(report['model']).name}: {m['threads']} threads, {m['cpu_count']} CPUs", fontsize=9)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out)
+    return out

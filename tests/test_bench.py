@@ -1,0 +1,191 @@
+"""`lef bench`: every section's figures present, positive and consistent (never its speed)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from lef_runtime.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
+from lef_runtime.cli import main
+from lef_runtime.sim import SimConfig
+
+SMALL_SIM = SimConfig(beams=16, azimuth_steps=400)  # ~5k points a frame: the small model's grid is 12.8 m
+HISTORIES = (1, 2)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(small_model, tmp_path_factory):
+    from lef_model.checkpoint import save_checkpoint
+
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    save_checkpoint(path, small_model)
+    return path
+
+
+@pytest.fixture(scope="module")
+def report(small_onnx, checkpoint, tmp_path_factory) -> dict:
+    """Every section but stacking on the small model, in this process (the CLI test spawns)."""
+    return run_bench(small_onnx, frames=3, warmup=1, histories=HISTORIES, sim_config=SMALL_SIM, torch=True,
+                     variants=True, checkpoint=checkpoint, variants_dir=tmp_path_factory.mktemp("variants"),
+                     isolate=False)
+
+
+@pytest.fixture(scope="module")
+def stacking_report(small_onnx, checkpoint) -> dict:
+    """The stacking comparison on the small model's architecture (its export takes a while: slow tests)."""
+    return run_bench(small_onnx, frames=2, warmup=1, histories=HISTORIES, sim_config=SMALL_SIM, stacking=True,
+                     checkpoint=checkpoint, isolate=True)
+
+
+def test_matmul_macs_counts_broadcast_batch_and_gemm_transposes():
+    """batch x M x K x N, with broadcast batch dims, 1-D operands and Gemm's transA/transB."""
+    assert matmul_macs([2, 3, 4], [4, 5]) == 2 * 3 * 4 * 5
+    assert matmul_macs([7, 1, 3, 4], [6, 4, 5]) == 7 * 6 * 3 * 4 * 5
+    assert matmul_macs([4], [4, 5]) == 4 * 5
+    assert matmul_macs([6, 4], [5, 4], trans_b=True) == 6 * 4 * 5
+    assert matmul_macs([4, 6], [4, 5], trans_a=True) == 6 * 4 * 5
+
+
+def test_graph_macs_sums_matmul_and_gemm_nodes_of_an_onnx_file(tmp_path):
+    """A two-node graph's count is the sum of its MatMul's and its transposed Gemm's M*K*N."""
+    from onnx import TensorProto, helper, save
+
+    nodes = [helper.make_node("MatMul", ["x", "w"], ["h"]),
+             helper.make_node("Gemm", ["x2", "v"], ["y"], transB=1)]
+    inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 3, 4]),
+              helper.make_tensor_value_info("x2", TensorProto.FLOAT, [8, 6])]
+    outputs = [helper.make_tensor_value_info(name, TensorProto.FLOAT, None) for name in ("h", "y")]
+    weights = [helper.make_tensor("w", TensorProto.FLOAT, [4, 6], np.zeros(24)),
+               helper.make_tensor("v", TensorProto.FLOAT, [5, 6], np.zeros(30))]
+    graph = helper.make_graph(nodes, "g", inputs, outputs, initializer=weights)
+    path = tmp_path / "g.onnx"
+    save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), str(path))
+    macs = graph_macs(path)
+    assert macs["nodes"] == 2 and macs["unresolved"] == []
+    assert macs["macs"] == 2 * 3 * 4 * 6 + 8 * 6 * 5
+
+
+def test_matmul_rate_is_positive_and_names_its_method():
+    """The reference matrix product reports a positive MAC/s rate and how it was measured."""
+    rate = matmul_rate(threads=1, size=128, repeats=2)
+    assert rate["macs_per_s"] > 0 and rate["threads"] == 1 and "threads" in rate["method"]
+
+
+def test_detector_section_has_ordered_stage_percentiles_fps_memory_and_tokens(report):
+    """Every Detector stage has p50 <= p90, fps matches the timed totals, memory and pillars are positive."""
+    d = report["detector"]
+    assert d["frames"] == 3 and d["warmup"] == 1 and not d["isolated"]
+    assert set(d["latency_ms"]) == {"voxelize", "graph", "postprocess", "total"}
+    for p in d["latency_ms"].values():
+        assert 0 < p["p50"] <= p["p90"]
+    assert d["latency_ms"]["graph"]["p50"] < d["latency_ms"]["total"]["p90"]
+    assert d["fps"] > 0 and d["peak_rss_mib"] > 10 and d["pillars_per_frame"] > 0
+    assert d["history_tokens_per_step"] >= 0
+    assert [row["history"] for row in d["by_history"]] == list(HISTORIES)
+    assert all(row["latency_ms"]["total"]["p50"] > 0 for row in d["by_history"])
+
+
+def test_arithmetic_rate_is_graph_macs_over_graph_p50(report):
+    """Achieved MAC/s equals the counted multiply-adds over the graph p50, beside a measured matmul rate."""
+    a, d = report["arithmetic"], report["detector"]
+    assert a["graph"]["macs"] > 0 and a["graph"]["nodes"] > 0 and not a["graph"]["unresolved"]
+    graph_s = d["latency_ms"]["graph"]["p50"] / 1e3
+    assert a["achieved_macs_per_s"] == pytest.approx(a["graph"]["macs"] / graph_s)
+    assert a["matmul"]["macs_per_s"] > 0 and a["matmul"]["size"] == 1024
+
+
+def test_torch_section_ratio_is_torch_over_onnxruntime_graph_p50(report):
+    """PyTorch eager ran the same loop; its graph p50 over onnxruntime's is the reported ratio."""
+    t = report["torch"]
+    assert t["same_grid"] and t["loop"]["frames"] == 3
+    ratio = t["torch_graph_p50_ms"] / t["onnxruntime_graph_p50_ms"]
+    assert t["torch_over_onnxruntime"] == pytest.approx(ratio)
+    assert t["onnxruntime_graph_p50_ms"] == report["detector"]["latency_ms"]["graph"]["p50"]
+
+
+@pytest.mark.slow
+def test_stacking_rows_account_for_every_stacked_point_and_grow_with_history(stacking_report):
+    """Per history: kept + dropped points = stacked points, more sweeps stack more points, memory measured."""
+    rows = stacking_report["stacking"]["by_history"]
+    assert [row["history"] for row in rows] == list(HISTORIES)
+    for row in rows:
+        assert row["points_stacked"] == row["points_kept"] + sum(row["points_dropped"].values())
+        assert row["peak_rss_mib"] > 10 and row["isolated"]
+        assert set(row["latency_ms"]) == {"stack", "voxelize", "graph", "total"}
+        assert row["latency_ms"]["total"]["p50"] >= row["latency_ms"]["graph"]["p50"] > 0
+    assert rows[1]["points_stacked"] > rows[0]["points_stacked"]
+
+
+def test_variants_report_size_latency_and_the_eval_command_or_a_reason(report):
+    """fp32, fp16 and int8 each have a file size, a latency and a `lef eval` command, or say why not."""
+    variants = report["variants"]["variants"]
+    assert set(variants) == {"fp32", "fp16", "int8"}
+    assert all("loop" in variants[name] for name in ("fp32", "fp16", "int8"))
+    for entry in variants.values():
+        if "skipped" in entry:
+            assert entry["skipped"]
+            continue
+        assert entry["file_mib"] > 0 and entry["loop"]["latency_ms"]["graph"]["p50"] > 0
+        assert entry["eval_command"].startswith(f"lef eval --model {entry['path']}")
+
+
+def test_format_bench_prints_machine_and_every_section(report):
+    """The printed report names the machine and versions, and has the stacking, PyTorch and variant tables."""
+    text = format_bench(report)
+    for needle in ("machine:", "onnxruntime", "numpy", "total (Detector.step)", "frames per second",
+                   "peak resident memory", "history tokens per step", "MAC/frame", "matmul rate",
+                   "PyTorch eager", "fp16", "int8", "lef eval --model"):
+        assert needle in text, needle
+
+
+@pytest.mark.slow
+def test_format_and_plot_show_lef_beside_point_stacking(stacking_report, tmp_path):
+    """With stacking measured, the table has a row per history and the plot is written."""
+    text = format_bench(stacking_report)
+    assert "LEF against point stacking" in text
+    assert plot_history(stacking_report, tmp_path / "h.png").stat().st_size > 1000
+
+
+def test_plot_history_writes_a_png(report, tmp_path):
+    """The history plot is written as a PNG file."""
+    path = plot_history(report, tmp_path / "sub" / "history.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_bench_json_prints_one_document_with_the_machine(small_onnx, capsys):
+    """`lef bench --json` prints one JSON document with the machine, detector and arithmetic sections."""
+    assert main(["bench", "--model", str(small_onnx), "--frames", "1", "--warmup", "0", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["machine"]["threads"] == 2 and report["machine"]["onnxruntime"]
+    assert report["detector"]["frames"] == 1 and report["arithmetic"]["graph"]["macs"] > 0
+    assert len(report["detector"]["by_history"]) == 3
+    assert report["detector"]["isolated"] and report["detector"]["peak_rss_mib"] > 10
+
+
+def test_real_recording_section_times_reading_first(small_onnx, tmp_path):
+    """A folder of KITTI .bin clouds is read, and reading is the first timed stage."""
+    from lef_runtime.bench import real_loop
+
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        points = np.column_stack([rng.uniform(-6, 6, (500, 2)), rng.uniform(-1.5, 0.5, 500), rng.random(500)])
+        points.astype(np.float32).tofile(tmp_path / f"{i:06d}.bin")
+    real = real_loop(str(small_onnx), str(tmp_path), 2, 1, 1)
+    assert real["frames"] == 2 and real["format"] == "kitti-bin"
+    assert list(real["latency_ms"])[0] == "read" and real["fps_with_read"] <= real["fps"]
+
+
+def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
+    """With torch unimportable, the bench module imports and its onnxruntime-only sections still run."""
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "from lef_runtime.bench import detector_loop, graph_macs, matmul_rate, standard_frames\n"
+            "from lef_runtime.sim import SimConfig\n"
+            "frames = standard_frames(2, config=SimConfig(beams=8, azimuth_steps=200))\n"
+            f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,))\n"
+            f"assert loop['frames'] == 1 and graph_macs({str(small_onnx)!r})['macs'] > 0\n"
+            "assert matmul_rate(1, size=64, repeats=1)['macs_per_s'] > 0 and sys.modules['torch'] is None\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
