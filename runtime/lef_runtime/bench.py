@@ -225,7 +225,10 @@ def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads
 
     torch.set_num_threads(threads)
     torch.set_num_interop_threads(1)
-    model, _ = load_checkpoint(checkpoint)
+    try:
+        model, _ = load_checkpoint(checkpoint)
+    except (RuntimeError, KeyError, TypeError) as error:  # weights or config of other model code
+        raise LefError(f"checkpoint {checkpoint} does not load into this lef_model: {error}"[:500]) from error
     detector = Detector(TorchBackend(model))
     diagnostics = [detector.step(*frame).diagnostics for frame in frames]
     return {**loop_stats(diagnostics[warmup:]), "torch": torch.__version__, "grid": model.cfg.grid.to_dict()}
@@ -462,9 +465,13 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
             report["torch"] = {"skipped": f"no checkpoint at {checkpoint}"}
         else:
             _progress(f"PyTorch eager on {checkpoint}")
-            eager = run_isolated(torch_loop, str(checkpoint), sequence[:warmup + frames], warmup, threads,
-                                 isolate=isolate)
-            report["torch"] = torch_section(detector, eager, grid)
+            try:
+                eager = run_isolated(torch_loop, str(checkpoint), sequence[:warmup + frames], warmup, threads,
+                                     isolate=isolate)
+            except LefError as error:
+                report["torch"] = {"skipped": str(error)}
+            else:
+                report["torch"] = torch_section(detector, eager, grid)
     if stacking:
         report["stacking"] = stacking_section(model_path, grid, sequence, histories, frames, threads,
                                               checkpoint, isolate)
