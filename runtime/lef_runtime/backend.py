@@ -126,6 +126,7 @@ class OnnxBackend:
         options.intra_op_num_threads = 2 if threads is None else threads
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
         try:
             self.session = ort.InferenceSession(name, sess_options=options,
                                                 providers=list(providers or ["CPUExecutionProvider"]))
