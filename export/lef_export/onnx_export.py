@@ -24,6 +24,7 @@ from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
 from lef_runtime.parity import output_differences
 from lef_runtime.sim import simulate_sequence
+from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
 from onnxscript import optimizer
 
@@ -68,13 +69,19 @@ class _Graph(torch.nn.Module):
 
 
 def parity_frames(model: LEF, count: int, seed: int = PARITY_SEED) -> list[dict[str, np.ndarray]]:
-    """Graph inputs of `count` consecutive simulated frames, the state fed back by the torch model."""
-    grid = model.cfg.grid
+    """Graph inputs of `count` consecutive simulated frames, the state fed back by the torch model
+    (point stacking: each frame's sweep stacked with the ones before it, up to `stack_frames`)."""
+    cfg, grid = model.cfg, model.cfg.grid
     backend = TorchBackend(model)
     frames = simulate_sequence(seed, count).frames
     state, prev, out = grid.empty_state(), None, []
-    for f in frames:
-        inputs = voxelize(f.points, grid).as_inputs() | state
+    for i, f in enumerate(frames):
+        points = f.points
+        if cfg.fusion == "early_to_early":
+            sweeps = frames[max(0, i + 1 - cfg.stack_frames):i + 1]
+            points = stack_sweeps([s.points for s in sweeps], [s.pose for s in sweeps],
+                                  [s.timestamp for s in sweeps])
+        inputs = voxelize(points, grid).as_inputs() | state
         inputs[c.PREV_FROM_CUR] = (np.eye(4) if prev is None else relative_pose(prev.pose, f.pose)).astype(
             np.float32)
         inputs[c.DT] = np.array([0.0 if prev is None else f.timestamp - prev.timestamp], np.float32)
@@ -90,6 +97,7 @@ def check_parity(model: LEF, onnx_path: str | Path, frames: list[dict[str, np.nd
     """Run torch and onnxruntime on the same inputs and record the largest difference per output."""
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
+    options.log_severity_level = 3
     session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
     backend = TorchBackend(model)
     worst = dict.fromkeys(TOLERANCES, 0.0)

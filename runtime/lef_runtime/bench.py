@@ -351,43 +351,17 @@ def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any
     return default_config(grid=grid, d_model=grid.history_dim), "default_config on the model's grid"
 
 
-def export_stacking(base: Any, path: str | os.PathLike, seed: int = 917_000) -> None:
-    """Export `variant_config("early_to_early", base)` with random weights (seed 0) the way lef_export
-    exports a model (opset, dynamo, onnxscript optimiser, metadata, checker) and check onnxruntime
-    against torch on one stacked frame of `seed` (3 sweeps)."""
-    import onnx
+def export_stacking(base: Any, path: str | os.PathLike) -> None:
+    """Export `variant_config("early_to_early", base)` with random weights (seed 0) through lef_export,
+    parity gate included (stacked sweeps of simulated frames)."""
     import torch
-    from lef_export.onnx_export import OPSET, ExportError, _Graph, check_parity, git_revision
+    from lef_export import export_model
     from lef_model.config import variant_config
     from lef_model.model import LEF
-    from onnxscript import optimizer
 
-    cfg = variant_config("early_to_early", base)
     torch.manual_seed(0)
-    model = LEF(cfg).eval()
-    sweeps = standard_frames(3, seed)
-    stacked = stack_sweeps(*([f[i] for f in sweeps] for i in range(3)))
-    frame = {**voxelize(stacked, cfg.grid).as_inputs(), **cfg.grid.empty_state(),
-             c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, dtype=np.float32)}
-    sample = tuple(torch.from_numpy(frame[name]) for name in c.INPUT_NAMES)
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = Path(tmp) / "graph.onnx"
-        torch.onnx.export(_Graph(model).eval(), sample, str(raw), input_names=list(c.INPUT_NAMES),
-                          output_names=list(c.OUTPUT_NAMES), opset_version=OPSET, dynamo=True,
-                          external_data=False, optimize=False, verbose=False)
-        proto = optimizer.optimize(onnx.load(str(raw)), output_size_limit=4096)
-    metadata = c.ModelMetadata(grid=cfg.grid, fusion=cfg.fusion,
-                               foreground_threshold=cfg.foreground_threshold,
-                               training={"note": "random weights: lef bench latency baseline"},
-                               git_revision=git_revision())
-    del proto.metadata_props[:]
-    for key, value in metadata.to_props().items():
-        proto.metadata_props.add(key=key, value=value)
-    onnx.checker.check_model(proto, full_check=True)
-    onnx.save(proto, str(path))
-    parity = check_parity(model, path, [frame])
-    if parity.failures():
-        raise ExportError(f"stacking export {path}: onnxruntime differs from torch: {parity.failures()}")
+    model = LEF(variant_config("early_to_early", base)).eval()
+    export_model(model, path, training={"note": "random weights: lef bench latency baseline"}, parity_count=2)
 
 
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
