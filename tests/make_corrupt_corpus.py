@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from lef_runtime.contract import ModelMetadata
+from lef_runtime.contract import CHECKSUM_KEY, ModelMetadata
 from lef_runtime.geometry import yaw_pose
 from lef_runtime.io.mcap_out import quaternion_from_matrix
 from lef_runtime.io.readers import encode_pointcloud2
@@ -142,9 +142,11 @@ def damage(source: Path, out_dir: Path, cuts: int, flips: int, seed: int = 0) ->
 
 
 def _set_props(proto: onnx.ModelProto, props: dict[str, str]) -> None:
+    """Replace the metadata; a deliberate edit drops the file checksum (the copy is simply unsealed)."""
     del proto.metadata_props[:]
     for key, value in props.items():
-        proto.metadata_props.add(key=key, value=value)
+        if key != CHECKSUM_KEY:
+            proto.metadata_props.add(key=key, value=value)
 
 
 def with_metadata(source: Path, out: Path, changes: dict[str, str]) -> Path:
@@ -172,6 +174,7 @@ def with_renamed_input(source: Path, out: Path, old: str, new: str) -> Path:
             node.name = new
     for node in proto.graph.node:
         node.input[:] = [new if name == old else name for name in node.input]
+    _set_props(proto, {p.key: p.value for p in proto.metadata_props})
     onnx.save(proto, str(out))
     return out
 

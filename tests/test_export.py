@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import onnx
 import pytest
+from lef_export.onnx_export import seal
 from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend
 from lef_runtime.errors import ContractVersionError
@@ -42,9 +43,25 @@ def test_a_model_with_another_contract_version_is_refused_naming_both(small_onnx
             prop.value = "99"
     bad = tmp_path / "v99.onnx"
     onnx.save(proto, str(bad))
+    seal(bad)  # a well-formed file of another version, not a corrupted one
     with pytest.raises(ContractVersionError) as err:
         OnnxBackend(bad)
     assert "'99'" in str(err.value) and repr(c.CONTRACT_VERSION) in str(err.value)
+
+
+def test_a_flipped_byte_anywhere_in_the_file_is_caught_by_the_checksum(small_onnx, tmp_path):
+    """The sealed file loads; the same file with one weight byte inverted is refused as corrupted."""
+    from lef_runtime.errors import ModelLoadError
+
+    data = bytearray(small_onnx.read_bytes())
+    assert OnnxBackend(small_onnx).metadata.grid.max_pillars > 0
+    proto = onnx.load(str(small_onnx))
+    raw = max((i.raw_data for i in proto.graph.initializer), key=len)
+    data[bytes(data).find(raw) + len(raw) // 2] ^= 0xFF
+    bad = tmp_path / "flipped.onnx"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(ModelLoadError, match="corrupted"):
+        OnnxBackend(bad)
 
 
 @pytest.mark.slow

@@ -20,6 +20,7 @@ import make_corrupt_corpus as corpus
 import numpy as np
 import onnx
 import pytest
+from lef_export.onnx_export import seal
 from lef_runtime.cli import main
 from lef_runtime.contract import CONTRACT_VERSION, ModelMetadata
 from lef_runtime.detector import Detections, Detector, DetectorState
@@ -47,6 +48,7 @@ def history_onnx(small_onnx, tmp_path_factory) -> Path:
     hits[0].CopyFrom(numpy_helper.from_array(np.array(-0.5, np.float32), hits[0].name))
     path = tmp_path_factory.mktemp("history") / "history.onnx"
     onnx.save(proto, str(path))
+    seal(path)  # a deliberate edit: record the new checksum
     return path
 
 
@@ -259,8 +261,6 @@ def test_many_byte_flipped_model_files_never_crash_or_hang(small_onnx, tmp_path)
     print({o["outcome"]: sum(p["outcome"] == o["outcome"] for p in outcomes) for o in outcomes})
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: no checksum of the weights in the model metadata, so a byte "
-                   "flipped inside an initializer loads and runs, silently changing the outputs")
 def test_a_byte_flipped_inside_the_weights_is_refused_at_load(small_onnx, tmp_path):
     """A copy whose largest weight tensor has one inverted byte is refused with a ModelError."""
     proto = onnx.load(str(small_onnx))

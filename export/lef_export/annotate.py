@@ -15,6 +15,8 @@ from pathlib import Path
 import onnx
 from lef_runtime.contract import CLASS_NAMES
 
+from .onnx_export import seal
+
 
 def metrics_summary(results: dict) -> dict:
     """{class: {level: {ap_3d, aph_3d}}} rounded, plus the evaluation settings, from `lef eval` JSON."""
@@ -35,6 +37,7 @@ def annotate(path: str | Path, key: str, value: dict) -> None:
         proto.metadata_props.add(key="lef.training", value=json.dumps(training))
     onnx.checker.check_model(proto, full_check=True)
     onnx.save(proto, str(path))
+    seal(path)
 
 
 def main(argv: list[str]) -> None:

@@ -120,6 +120,23 @@ def git_revision() -> str:
         return "unknown"
 
 
+def seal(path: str | Path) -> str:
+    """Record the file's own SHA-256 in its metadata (`contract.file_checksum`); the runtime checks it."""
+    path = Path(path)
+    proto = onnx.load(str(path))
+    props = {p.key: p for p in proto.metadata_props}
+    if c.CHECKSUM_KEY in props:
+        props[c.CHECKSUM_KEY].value = c.CHECKSUM_PLACEHOLDER
+    else:
+        proto.metadata_props.add(key=c.CHECKSUM_KEY, value=c.CHECKSUM_PLACEHOLDER)
+    data = proto.SerializeToString()
+    if data.count(c.CHECKSUM_PLACEHOLDER.encode()) != 1:
+        raise ExportError(f"{path}: the checksum placeholder is not unique in the serialized file")
+    digest = c.file_checksum(data)
+    path.write_bytes(data.replace(c.CHECKSUM_PLACEHOLDER.encode(), digest.encode(), 1))
+    return digest
+
+
 def export_model(model: LEF, path: str | Path, *, training: dict | None = None, parity_count: int = 3,
                  score_threshold: float = 0.3) -> Parity:
     """Export `model` to `path` (opset 18), with metadata, checker and parity; raise ExportError on a miss."""
@@ -146,6 +163,7 @@ def export_model(model: LEF, path: str | Path, *, training: dict | None = None, 
         onnx.checker.check_model(proto, full_check=True)
         final = Path(tmp) / "model.onnx"
         onnx.save(proto, str(final))
+        seal(final)
         parity = check_parity(model, final, frames)
         if parity.failures():
             raise ExportError(f"onnxruntime does not reproduce the PyTorch outputs on {parity.frames} "

@@ -17,7 +17,7 @@ import numpy as np
 import onnxruntime as ort
 from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
 
-from .contract import CONTRACT_VERSION, Grid, ModelMetadata
+from .contract import CHECKSUM_KEY, CONTRACT_VERSION, Grid, ModelMetadata, file_checksum
 from .errors import ContractVersionError, GraphSpecError, InputError, ModelError, ModelLoadError
 
 Spec = tuple[tuple[int, ...], np.dtype]  # (shape, dtype) as `Grid.input_specs()` gives them
@@ -127,13 +127,19 @@ class OnnxBackend:
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
+        data = self.path.read_bytes()
         try:
-            self.session = ort.InferenceSession(name, sess_options=options,
+            self.session = ort.InferenceSession(data, sess_options=options,
                                                 providers=list(providers or ["CPUExecutionProvider"]))
         except _ORT_ERRORS as error:
             reason = f"onnxruntime cannot read it ({type(error).__name__}: {error})"
             raise ModelLoadError(name, reason) from error
-        self.metadata = read_metadata(self.session.get_modelmeta().custom_metadata_map, name)
+        props = self.session.get_modelmeta().custom_metadata_map
+        recorded = props.get(CHECKSUM_KEY)
+        if recorded is not None and file_checksum(data, recorded) != recorded:
+            raise ModelLoadError(name, f"its bytes do not match the SHA-256 in its metadata "
+                                       f"({CHECKSUM_KEY}): the file is corrupted; export or fetch it again")
+        self.metadata = read_metadata(props, name)
         check_graph(self.session, self.metadata.grid, name)
         self._input_specs = self.metadata.grid.input_specs()
         self._output_names = [node.name for node in self.session.get_outputs()]

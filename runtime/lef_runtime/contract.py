@@ -22,6 +22,7 @@ outputs
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -58,10 +59,22 @@ STATE_FEEDBACK = {
     NEXT_HISTORY_VALID: HISTORY_VALID,
 }
 
+# The file's own SHA-256 in its metadata, computed with this placeholder standing in for the value, so a
+# flipped byte anywhere in the file (weights included) is caught at load (see `file_checksum`).
+CHECKSUM_KEY = "lef.file_sha256"
+CHECKSUM_PLACEHOLDER = "0" * 64
+
 CLASS_NAMES = ("vehicle", "pedestrian", "cyclist")
 POINT_FEATURES = ("x", "y", "z", "intensity")
 STACKED_POINT_FEATURES = ("x", "y", "z", "intensity", "time_lag")
 BOX_LAYOUT = ("x", "y", "z", "length", "width", "height", "heading")
+
+
+def file_checksum(data: bytes, recorded: str = CHECKSUM_PLACEHOLDER) -> str:
+    """SHA-256 of a model file's bytes with the recorded checksum replaced by the placeholder."""
+    if recorded != CHECKSUM_PLACEHOLDER:
+        data = data.replace(recorded.encode(), CHECKSUM_PLACEHOLDER.encode(), 1)
+    return hashlib.sha256(data).hexdigest()
 
 
 @dataclass(frozen=True)
