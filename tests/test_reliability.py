@@ -240,17 +240,15 @@ def check_flipped_models(small_onnx: Path, out: Path, flips: int) -> list[dict]:
     made = [d for d in corpus.damage(small_onnx, out, cuts=0, flips=flips, seed=1) if d.kind == "flip"]
     outcomes = load_in_a_child([d.path for d in made])
     assert [o["path"] for o in outcomes] == [str(d.path) for d in made]
-    for o in outcomes:
-        assert o["outcome"] in ("ran", "ModelLoadError", "GraphSpecError", "ContractVersionError",
-                                "step ModelError", "step InputError"), o
-        if o["outcome"] != "ran":
-            assert o["path"] in o["message"], o
+    for o in outcomes:  # the file checksum catches every flip: none may load and run
+        assert o["outcome"] in ("ModelLoadError", "GraphSpecError", "ContractVersionError"), o
+        assert o["path"] in o["message"], o
     return outcomes
 
 
 def test_byte_flipped_model_files_never_crash_or_hang_and_refusals_name_the_file(small_onnx, tmp_path):
-    """8 model copies with one inverted byte each: a separate process loads and steps them all without
-    crashing, within the timeout; every refusal is a ModelError naming the file."""
+    """8 model copies with one inverted byte each: a separate process tries them all without crashing,
+    within the timeout; every one is refused at load with a ModelError naming the file."""
     check_flipped_models(small_onnx, tmp_path, flips=8)
 
 

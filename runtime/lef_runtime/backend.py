@@ -9,6 +9,8 @@ what came.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -128,10 +130,11 @@ class OnnxBackend:
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
         data = self.path.read_bytes()
-        try:
-            self.session = ort.InferenceSession(data, sess_options=options,
-                                                providers=list(providers or ["CPUExecutionProvider"]))
-        except _ORT_ERRORS as error:
+        try:  # onnxruntime prints a provider-fallback notice to stdout on failure: keep stdout clean (--json)
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.session = ort.InferenceSession(data, sess_options=options,
+                                                    providers=list(providers or ["CPUExecutionProvider"]))
+        except (*_ORT_ERRORS, UnicodeDecodeError) as error:  # a damaged string field fails to decode
             reason = f"onnxruntime cannot read it ({type(error).__name__}: {error})"
             raise ModelLoadError(name, reason) from error
         props = self.session.get_modelmeta().custom_metadata_map
