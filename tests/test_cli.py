@@ -113,7 +113,7 @@ def test_detect_on_an_mcap_writes_a_record_and_a_scene_update_per_frame_even_for
     source, output, lines = tmp_path / "drive.mcap", tmp_path / "out.mcap", tmp_path / "out.jsonl"
     write_foxglove_drive(source, 4, nan_frame=2)
     code, summary = run_json(capsys, ["detect", str(source), "-o", str(output), "--jsonl", str(lines),
-                                      "--score-threshold", "0.1", "--model", str(small_onnx)])
+                                      "--score-threshold", "0.05", "--model", str(small_onnx)])
     assert code == 0 and summary["complete"] and summary["problems"] == []
     assert summary["format"] == "foxglove-mcap" and summary["frames_read"] == 4
     assert summary["reader"]["complete"] and summary["reader"]["skipped"] == {}

@@ -396,6 +396,10 @@ def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[
             quantized.metadata_props.add(key=prop.key, value=prop.value)
         onnx.save(quantized, str(path))
     variants["int8"] = {"path": str(path)}
+    recorded = {p.key: p.value for p in source.metadata_props}.get(c.CHECKSUM_KEY)
+    for entry in variants.values():  # a converted copy records its own checksum
+        if recorded and "path" in entry:
+            Path(entry["path"]).write_bytes(c.reseal(Path(entry["path"]).read_bytes(), recorded))
     return variants
 
 

@@ -77,6 +77,13 @@ def file_checksum(data: bytes, recorded: str = CHECKSUM_PLACEHOLDER) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def reseal(data: bytes, recorded: str) -> bytes:
+    """A model file's bytes with its recorded checksum replaced by the checksum of the bytes as they are
+    now: for a deliberate rewrite (a quantized or fp16 copy) of a file that carries one."""
+    blank = data.replace(recorded.encode(), CHECKSUM_PLACEHOLDER.encode(), 1)
+    return blank.replace(CHECKSUM_PLACEHOLDER.encode(), file_checksum(blank).encode(), 1)
+
+
 @dataclass(frozen=True)
 class Grid:
     """The BEV grid and the fixed capacities of one frame's graph."""
