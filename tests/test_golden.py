@@ -1,0 +1,104 @@
+"""Golden parity: the shipped ONNX file, the PyTorch reference and the runtime loop reproduce the fixtures."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+from lef_runtime import contract as c
+from lef_runtime.backend import OnnxBackend
+from lef_runtime.detector import Detector
+from lef_runtime.parity import output_differences
+from lef_runtime.voxelize import voxelize
+
+GOLDEN = Path(__file__).resolve().parents[1] / "golden"
+sys.path.insert(0, str(GOLDEN))
+from make_golden import MODEL, WEIGHTS, load_fixture, pillar_hash  # noqa: E402
+
+MANIFEST = json.loads((GOLDEN / "manifest.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def fixture() -> dict:
+    return load_fixture()
+
+
+@pytest.fixture(scope="module")
+def pillars(fixture) -> list[dict[str, np.ndarray]]:
+    grid = OnnxBackend(MODEL).metadata.grid
+    return [voxelize(p, grid).as_inputs() for p in fixture["points"]]
+
+
+def _compare(got: dict, want: dict, tolerances: dict, where: str) -> None:
+    for name, diff in output_differences(got, want).items():
+        assert diff <= tolerances[name], f"{where} {name}: {diff:.3g} > {tolerances[name]}"
+
+
+def test_fixture_files_match_the_manifest_hashes(pillars):
+    """The shipped model, weights, fixture and the voxelizer's output are those the manifest pins."""
+    root = GOLDEN.parent
+    for key in ("model", "weights", "fixture"):
+        entry = MANIFEST[key]
+        assert hashlib.sha256((root / entry["path"]).read_bytes()).hexdigest() == entry["sha256"], key
+    assert pillar_hash(pillars) == MANIFEST["pillar_inputs_sha256"], "the voxelizer's output changed"
+
+
+def test_onnxruntime_reproduces_the_reference_frame_by_frame(fixture, pillars):
+    """onnxruntime on each frame's recorded inputs gives the recorded PyTorch outputs."""
+    backend = OnnxBackend(MODEL)
+    for i, (inputs, want) in enumerate(zip(fixture["inputs"], fixture["outputs"], strict=True)):
+        got = backend.step({**pillars[i], **inputs})
+        _compare(got, want, MANIFEST["tolerances"]["onnxruntime"], f"frame {i}")
+
+
+def test_pytorch_reference_reproduces_the_fixture(fixture, pillars):
+    """The torch model of the shipped weights still gives the recorded outputs (catches model-code drift)."""
+    pytest.importorskip("torch")
+    from lef_model.backend import TorchBackend
+    from lef_model.checkpoint import load_checkpoint
+
+    backend = TorchBackend(load_checkpoint(WEIGHTS)[0])
+    for i, (inputs, want) in enumerate(zip(fixture["inputs"], fixture["outputs"], strict=True)):
+        _compare(backend.step({**pillars[i], **inputs}), want, MANIFEST["tolerances"]["torch"], f"frame {i}")
+
+
+def test_runtime_loop_from_raw_points_reproduces_the_whole_sequence(fixture):
+    """Detector on onnxruntime, from raw points and feeding back its own state, reproduces every frame's
+    graph outputs and the final state of the reference run."""
+
+    class Recorded(OnnxBackend):
+        outputs: list = []
+
+        def step(self, inputs):
+            out = super().step(inputs)
+            self.outputs.append(out)
+            return out
+
+    backend = Recorded(MODEL)
+    detector = Detector(backend)
+    for i, (pts, pose, t) in enumerate(zip(fixture["points"], fixture["poses"], fixture["timestamps"],
+                                           strict=True)):
+        det = detector.step(pts, pose, float(t))
+        assert det.diagnostics.reset == (i == 0), det.diagnostics.reset_reason
+        _compare(backend.outputs[-1], fixture["outputs"][i], MANIFEST["tolerances"]["loop"], f"frame {i}")
+    final = {out: detector.state.history[name] for out, name in c.STATE_FEEDBACK.items()}
+    diff = output_differences({**fixture["outputs"][-1], **final}, fixture["outputs"][-1])
+    assert diff["history_features"] <= MANIFEST["tolerances"]["loop"]["history_features"]
+    assert diff["history_cells_differing"] <= MANIFEST["tolerances"]["loop"]["history_cells_differing"]
+
+
+def test_shipped_model_metadata_matches_the_contract():
+    """The bundled file's metadata parses, speaks this contract, and names the graph's inputs and outputs."""
+    proto = onnx.load(str(MODEL), load_external_data=False)
+    props = {p.key: p.value for p in proto.metadata_props}
+    meta = c.ModelMetadata.from_props(props)
+    assert meta.contract_version == c.CONTRACT_VERSION == MANIFEST["contract_version"]
+    assert [i.name for i in proto.graph.input] == list(c.INPUT_NAMES)
+    assert [o.name for o in proto.graph.output] == list(c.OUTPUT_NAMES)
+    assert meta.grid.class_names == c.CLASS_NAMES
+    assert OnnxBackend(MODEL).metadata == meta
