@@ -429,3 +429,22 @@ def test_two_thousand_frames_keep_memory_flat_and_the_state_bounded(history_onnx
     assert growth < 10 * 2**20
     assert resets == 1
     assert max(peaks[1000:]) <= 2 * max(peaks[:1000])
+
+
+def test_a_three_million_point_frame_is_trimmed_deterministically_and_every_point_is_counted(small_onnx):
+    """3M points (far beyond P x S): the step runs, keeps at most the capacities, counts every dropped
+    point by reason, and a second run gives bitwise the same detections."""
+    rng = np.random.default_rng(7)
+    points = np.concatenate([rng.uniform(-20, 20, (3_000_000, 2)), rng.uniform(-1, 3, (3_000_000, 1)),
+                             rng.uniform(0, 1, (3_000_000, 1))], axis=1).astype(np.float32)
+    runs = []
+    for _ in range(2):
+        det = Detector(small_onnx).step(points, np.eye(4), 0.0)
+        d = det.diagnostics
+        grid = Detector(small_onnx).grid
+        kept = d.points_in - sum(d.points_dropped.values())
+        assert d.points_in == 3_000_000 and 0 < kept <= grid.max_pillars * grid.max_points_per_pillar
+        assert d.pillars == grid.max_pillars and d.pillars_dropped > 0
+        assert d.points_dropped["out_of_range"] > 0 and d.points_dropped["pillar_overflow"] > 0
+        runs.append((det.boxes.tobytes(), det.scores.tobytes()))
+    assert runs[0] == runs[1]
