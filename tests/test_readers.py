@@ -342,10 +342,11 @@ def test_given_extrinsic_wins_over_tf_static_and_is_reported(tmp_path):
     assert rec.report.extrinsic_source == "given"
 
 
-def test_non_rigid_extrinsic_is_refused():
+def test_non_rigid_extrinsic_is_refused(tmp_path):
     """A scaled matrix as extrinsic raises InputError before anything is read."""
+    (tmp_path / "000000.bin").write_bytes(np.zeros((4, 4), np.float32).tobytes())
     with pytest.raises(InputError, match="rigid transform"):
-        open_recording(REAL.parent, extrinsic=np.diag([2.0, 1, 1, 1]))
+        open_recording(tmp_path, extrinsic=np.diag([2.0, 1, 1, 1]))
 
 
 def test_named_points_topic_is_read_and_an_unknown_one_lists_the_topics(tmp_path):
