@@ -1,0 +1,33 @@
+"""The runtime never needs torch: every module imports and the bundled model runs with torch blocked."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+CODE = """
+import importlib, pkgutil, sys
+sys.modules["torch"] = None  # any `import torch` now raises ImportError
+import lef_runtime
+for module in pkgutil.walk_packages(lef_runtime.__path__, "lef_runtime."):
+    importlib.import_module(module.name)
+from lef_runtime import Detector
+from lef_runtime.cli import main
+from lef_runtime.sim import SimConfig, iter_sequence
+detector = Detector()
+for frame in iter_sequence(5, 2, SimConfig(beams=16, azimuth_steps=500)):
+    detections = detector.step(frame.points, frame.pose, frame.timestamp)
+assert detections.diagnostics.history_size >= 0 and not detections.diagnostics.reset
+assert main(["inspect", str(lef_runtime.detector.BUNDLED_MODEL)]) == 0
+assert main(["train", "x"]) == 2  # a clear error naming the train extra, not a traceback
+print("ok", sys.modules["torch"])
+"""
+
+
+def test_every_runtime_module_imports_and_the_bundled_model_runs_with_torch_blocked():
+    """With `torch` unimportable, all of lef_runtime imports, the Detector runs the bundled model over two
+    frames, `lef inspect` works and `lef train` refuses with a message instead of a traceback."""
+    done = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("ok None")
+    assert "needs the training extra" in done.stderr
