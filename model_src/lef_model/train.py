@@ -136,7 +136,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
             losses = detection_loss(out, targets)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():
-                totals[k] = totals.get(k, 0.0) + float(v) / cfg.accumulate
+                totals[k] = totals.get(k, 0.0) + float(v.detach()) / cfg.accumulate
         lr = learning_rate(cfg, step)
         for group in opt.param_groups:
             group["lr"] = lr
