@@ -217,26 +217,6 @@ def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads:
             "pillars": pillars.num_pillars, "pillars_dropped": pillars.pillars_dropped}
 
 
-def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads: int) -> dict:
-    """The Detector loop driving the PyTorch reference (eager, `threads` intra-op threads)."""
-    import torch
-    from lef_model.backend import TorchBackend
-    from lef_model.checkpoint import load_checkpoint
-
-    torch.set_num_threads(threads)
-    torch.set_num_interop_threads(1)
-    try:
-        model, _ = load_checkpoint(checkpoint)
-    except (RuntimeError, KeyError, TypeError) as error:  # weights or config of other model code
-        raise LefError(f"checkpoint {checkpoint} does not load into this lef_model: {error}"[:500]) from error
-    detector = Detector(TorchBackend(model))
-    diagnostics = [detector.step(*frame).diagnostics for frame in frames]
-    return {**loop_stats(diagnostics[warmup:]), "torch": torch.__version__, "grid": model.cfg.grid.to_dict()}
-
-
-# ---------------------------------------------------------------- arithmetic
-
-
 def _dims(shape: Any) -> list[int] | None:
     dims = [d.dim_value if d.HasField("dim_value") else None for d in shape.dim]
     return None if any(d is None or d < 0 for d in dims) else dims
@@ -351,19 +331,6 @@ def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any
     return default_config(grid=grid, d_model=grid.history_dim), "default_config on the model's grid"
 
 
-def export_stacking(base: Any, path: str | os.PathLike) -> None:
-    """Export `variant_config("early_to_early", base)` with random weights (seed 0) through lef_export,
-    parity gate included (stacked sweeps of simulated frames)."""
-    import torch
-    from lef_export import export_model
-    from lef_model.config import variant_config
-    from lef_model.model import LEF
-
-    torch.manual_seed(0)
-    model = LEF(variant_config("early_to_early", base)).eval()
-    export_model(model, path, training={"note": "random weights: lef bench latency baseline"}, parity_count=2)
-
-
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
     """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
     try:
@@ -444,6 +411,8 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
         else:
             _progress(f"PyTorch eager on {checkpoint}")
             try:
+                from lef_export.bench_torch import torch_loop  # the train extra
+
                 eager = run_isolated(torch_loop, str(checkpoint), sequence[:warmup + frames], warmup, threads,
                                      isolate=isolate)
             except LefError as error:
@@ -488,6 +457,8 @@ def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], his
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "early_to_early.onnx"
         _progress(f"exporting the point-stacking variant ({source})")
+        from lef_export.bench_torch import export_stacking  # the train extra
+
         export_stacking(base, path)
         rows = []
         for h in histories:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 from collections.abc import Callable
@@ -11,10 +12,13 @@ from .errors import LefError
 
 
 def _train_extra(what: str) -> None:
+    """Refuse clearly, before importing anything, where the training extra is not installed."""
     try:
-        import torch  # noqa: F401
-    except ImportError as exc:
-        raise LefError(f"`lef {what}` needs the training extra: pip install 'lef-deploy[train]'") from exc
+        found = importlib.util.find_spec("torch") is not None
+    except ValueError:  # torch blocked in sys.modules
+        found = False
+    if not found or importlib.util.find_spec("lef_model") is None:
+        raise LefError(f"`lef {what}` needs the training extra: pip install 'lef-deploy[train]'")
 
 
 def _add_train(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,44 @@
+"""The parts of `lef bench` that run PyTorch (eager timing of the reference, the random-weight stacking
+export). They live on the torch side, so the runtime package holds no torch code; `lef_runtime.bench`
+imports them only for --torch and --stacking."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from lef_model.backend import TorchBackend
+from lef_model.checkpoint import load_checkpoint
+from lef_model.config import variant_config
+from lef_model.model import LEF
+from lef_runtime.bench import RawFrame, loop_stats
+from lef_runtime.detector import Detector
+from lef_runtime.errors import LefError
+
+from lef_export.onnx_export import export_model
+
+
+def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads: int) -> dict:
+    """The Detector loop driving the PyTorch reference (eager, `threads` intra-op threads)."""
+    torch.set_num_threads(threads)
+    torch.set_num_interop_threads(1)
+    try:
+        model, _ = load_checkpoint(checkpoint)
+    except (RuntimeError, KeyError, TypeError) as error:  # weights or config of other model code
+        raise LefError(f"checkpoint {checkpoint} does not load into this lef_model: {error}"[:500]) from error
+    detector = Detector(TorchBackend(model))
+    diagnostics = [detector.step(*frame).diagnostics for frame in frames]
+    return {**loop_stats(diagnostics[warmup:]), "torch": torch.__version__, "grid": model.cfg.grid.to_dict()}
+
+
+# ---------------------------------------------------------------- arithmetic
+
+
+def export_stacking(base: Any, path: str | os.PathLike) -> None:
+    """Export `variant_config("early_to_early", base)` with random weights (seed 0) through lef_export,
+    parity gate included (stacked sweeps of simulated frames)."""
+    torch.manual_seed(0)
+    model = LEF(variant_config("early_to_early", base)).eval()
+    export_model(model, path, training={"note": "random weights: lef bench latency baseline"}, parity_count=2)
