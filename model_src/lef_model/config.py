@@ -20,11 +20,11 @@ class ModelConfig:
     d_model: int = 64  # token width d; the history state carries d-wide features
     heads: int = 4  # attention heads
     window: int = 10  # window edge in cells at every stride (paper: 10 x 10)
-    set_size: int = 32  # tokens per attention set; a window of n tokens splits into ceil(n / set_size) sets
-    stage_blocks: tuple[int, ...] = (1, 1, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, ...
-    coarse_capacity: tuple[int, ...] = (8192, 4096)  # token capacity of each coarser stride
+    set_size: int = 16  # tokens per attention set; a window of n tokens splits into ceil(n / set_size) sets
+    stage_blocks: tuple[int, ...] = (0, 2, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, ...
+    coarse_capacity: tuple[int, ...] = (4096, 2048)  # token capacity of each coarser stride
     ffn_ratio: int = 2  # transformer MLP hidden width = ffn_ratio * d_model
-    pfn_dim: int = 64  # pillar feature net width
+    pfn_dim: int = 32  # pillar feature net width
     time_dim: int = 16  # sinusoidal time encoding width
     min_box_score: float = 0.05  # boxes below this score are marked invalid inside the graph
     foreground_threshold: float = 0.3  # seg score a token needs to join the next history state
@@ -69,7 +69,7 @@ class ModelConfig:
 
 
 def default_config(**overrides) -> ModelConfig:
-    """The shipped CPU model: +-51.2 m at 0.32 m, d = 64, 16k pillars x 20 points, K = 2048, M = 256."""
+    """The shipped CPU model: +-51.2 m at 0.32 m, d = 64, 12k pillars x 16 points, K = 2048, M = 256."""
     return replace(ModelConfig(), **overrides)
 
 

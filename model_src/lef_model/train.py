@@ -29,11 +29,11 @@ TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; valida
 @dataclass(frozen=True)
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 900  # optimiser steps
+    steps: int = 3600  # optimiser steps (the shipped run: about 1.5 s each here, one thread per model)
     accumulate: int = 2  # samples per optimiser step (per process)
     lr: float = 2e-3  # peak learning rate
     weight_decay: float = 0.01
-    warmup: int = 100  # linear warm-up steps, then cosine decay to 5% of the peak
+    warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
     max_history: int = 2  # FrameDrop: each sample unrolls 0..max_history earlier frames
     history_window: int = 5  # ... drawn from this many frames before the target
     crop: float = 25.6  # half-size (m) of the square crop trained on; its centre is drawn in the full grid

@@ -95,8 +95,8 @@ class Grid:
     z_min: float = -2.0  # points outside [z_min, z_max) are dropped
     z_max: float = 4.0
     voxel_size: float = 0.32  # pillar edge in metres
-    max_pillars: int = 16384  # P
-    max_points_per_pillar: int = 20  # S
+    max_pillars: int = 12288  # P
+    max_points_per_pillar: int = 16  # S
     point_features: tuple[str, ...] = POINT_FEATURES  # F, in this order
     history_size: int = 2048  # K
     history_dim: int = 64  # D
