@@ -47,24 +47,26 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     outside [x_min, x_max) x [y_min, y_max) x [z_min, z_max), are dropped and counted. Inside a pillar
     the points nearest to the sensor (BEV distance to the vehicle origin) are kept first; pillars are
     ranked by their nearest point, so an overflow trims the far field. Ties break by input order for
-    points and by cell (row-major) for pillars. Only the first F columns are read (finiteness
+    points (distances are compared at sub-micrometre resolution, see `_sort_by_cell_then_distance`) and
+    by cell (row-major) for pillars. Only the first F columns are read (finiteness
     included). The range is tested in the points' dtype, the cell computed in float64. The caller has
     already checked the dtype and column count (see `Detector.step`).
     """
     p_cap, s_cap, f = grid.max_pillars, grid.max_points_per_pillar, len(grid.point_features)
     n_in = len(points)
-    finite = np.isfinite(points[:, :f]).all(axis=1)  # only the columns the model reads
-    pts = points[finite]
+    finite = np.isfinite(points[:, 0])
+    for i in range(1, f):  # only the columns the model reads; column by column is faster than .all(axis=1)
+        finite &= np.isfinite(points[:, i])
     # The range test compares exactly, against the bounds as the points' dtype writes them (a float32
     # -51.2 is at x_min, so in; a float32 51.2 is at x_max, so out). The cell is computed in float64:
     # float32 arithmetic (NumPy 2 keeps Python-float operands weak) would round points just below
     # x_max / y_max out of the grid and move points across cell edges.
-    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
-    lo = np.array([grid.x_min, grid.y_min, grid.z_min]).astype(pts.dtype)
-    hi = np.array([grid.x_max, grid.y_max, grid.z_max]).astype(pts.dtype)
-    inside = (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1]) & (z >= lo[2]) & (z < hi[2])
-    pts = pts[inside]
-    x, y = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    lo = np.array([grid.x_min, grid.y_min, grid.z_min]).astype(points.dtype)
+    hi = np.array([grid.x_max, grid.y_max, grid.z_max]).astype(points.dtype)
+    inside = finite & (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1]) & (z >= lo[2]) & (z < hi[2])
+    rows_in = np.flatnonzero(inside)  # input rows kept, in input order
+    x, y = x[rows_in].astype(np.float64), y[rows_in].astype(np.float64)
     # row = floor((y - y_min)/v), col = floor((x - x_min)/v); the clip only catches the float32
     # rounding of the bounds (a float32 x_min lies a hair below x_min) and a quotient that rounds up
     # to the cell count for a point just below the upper edge.
@@ -73,7 +75,7 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
 
     cell = row * grid.cols + col
     dist = np.hypot(x, y)
-    order = np.lexsort((dist, cell))  # by cell, then nearest first; stable for ties
+    order = _sort_by_cell_then_distance(cell, dist, grid)
     cell_sorted = cell[order]
     first_of_cell = np.ones(len(cell_sorted), dtype=bool)  # empty when no point is inside
     first_of_cell[1:] = cell_sorted[1:] != cell_sorted[:-1]
@@ -86,12 +88,12 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     kept_pillars = pillar_order[:p_cap]
     slot_of_pillar = np.full(n_pillars, -1, dtype=np.int64)
     slot_of_pillar[kept_pillars] = np.arange(len(kept_pillars))
-    pillar_of_point = np.repeat(np.arange(n_pillars), counts)
-    slot = slot_of_pillar[pillar_of_point]
+    slot = np.repeat(slot_of_pillar, counts)
     keep = (slot >= 0) & (rank < s_cap)
 
-    out_points = np.zeros((p_cap, s_cap, f), dtype=np.float32)
-    out_points[slot[keep], rank[keep]] = pts[order[keep], :f]
+    out_points = np.zeros((p_cap * s_cap, f), dtype=np.float32)
+    out_points[slot[keep] * s_cap + rank[keep]] = points[rows_in[order[keep]], :f]
+    out_points = out_points.reshape(p_cap, s_cap, f)
     num_points = np.zeros(p_cap, dtype=np.int32)
     num_points[: len(kept_pillars)] = np.minimum(counts[kept_pillars], s_cap)
     coords = np.zeros((p_cap, 2), dtype=np.int32)
@@ -105,10 +107,31 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
         num_points=num_points,
         coords=coords,
         points_in=n_in,
-        dropped_nonfinite=int(n_in - finite.sum()),
-        dropped_out_of_range=int(finite.sum() - inside.sum()),
+        dropped_nonfinite=int(n_in - np.count_nonzero(finite)),
+        dropped_out_of_range=int(np.count_nonzero(finite) - len(rows_in)),
         dropped_point_overflow=int(np.maximum(counts[kept_pillars] - s_cap, 0).sum()),
         dropped_pillar_overflow=in_dropped_pillars,
         pillars_total=n_pillars,
         pillars_dropped=max(n_pillars - p_cap, 0),
     )
+
+
+def _sort_by_cell_then_distance(cell: np.ndarray, dist: np.ndarray, grid: Grid) -> np.ndarray:
+    """The order of the points by cell, then BEV distance, then input index: one argsort of a packed key.
+
+    The key packs cell | distance | index into 63 bits. The distance is quantised to what bits are left
+    (the grid's farthest corner over 2**bits: 0.3 um for 120k points on the default grid, 9 um for 4M);
+    points closer than that in distance count as tied and keep their input order. A key that cannot
+    give the distance 16 bits falls back to an exact lexsort.
+    """
+    n = len(cell)
+    cell_bits = max(grid.rows * grid.cols - 1, 1).bit_length()
+    index_bits = max(n - 1, 1).bit_length()
+    dist_bits = 63 - cell_bits - index_bits
+    if dist_bits < 16:
+        return np.lexsort((dist, cell))
+    far = np.hypot(max(abs(grid.x_min), abs(grid.x_max)), max(abs(grid.y_min), abs(grid.y_max)))
+    scale = (2**dist_bits - 1) / far
+    quantised = np.minimum(dist * scale, 2**dist_bits - 1).astype(np.int64)
+    key = (cell << (dist_bits + index_bits)) | (quantised << index_bits) | np.arange(n, dtype=np.int64)
+    return np.argsort(key)
