@@ -126,3 +126,41 @@ def test_paper_config_builds_and_runs_a_forward_pass():
         out = model.step(frame_inputs(cfg, random_points(np.random.default_rng(4), 60000, extent=80.0)))
     assert out[c.NEXT_HISTORY_FEATURES].shape == (cfg.grid.history_size, 128)
     assert all(torch.isfinite(v.float()).all() for v in out.values())
+
+
+def _pillar_features_as_documented(net, points, num_points, coords):
+    """PillarFeatureNet written feature by feature: linear(z, i, extras, offsets to mean and centre)."""
+    g = net.grid
+    valid = torch.arange(points.shape[1])[None, :] < num_points[:, None]
+    pts = torch.where(valid[..., None], points, torch.zeros_like(points))
+    mean = pts[..., :3].sum(dim=1) / num_points.clamp(min=1).to(pts.dtype)[:, None]
+    centre = torch.stack([g.x_min + (coords[:, 1].to(pts.dtype) + 0.5) * g.voxel_size,
+                          g.y_min + (coords[:, 0].to(pts.dtype) + 0.5) * g.voxel_size], dim=1)
+    scaled = torch.cat([pts[..., 2:3], pts[..., 3:4] / g.intensity_scale, pts[..., 4:]], dim=-1)
+    feats = torch.cat([scaled, pts[..., :3] - mean[:, None], pts[..., :2] - centre[:, None]], dim=-1)
+    x = net.linear(feats) + (valid[..., None].to(pts.dtype) - 1.0) * 1e4
+    return net.norm(x.amax(dim=1)) * (num_points[:, None] > 0).to(x.dtype)
+
+
+@pytest.mark.parametrize("fusion", ["late_to_early", "early_to_early"])
+def test_pillar_net_equals_its_feature_by_feature_definition(fusion):
+    """The factored pillar net (per-point product + per-pillar constant) is the documented linear layer."""
+    from dataclasses import replace
+
+    from lef_model.config import variant_config
+    from lef_model.pillar_net import PillarFeatureNet
+    from lef_runtime.voxelize import voxelize
+
+    cfg = variant_config(fusion, small_config())
+    grid = replace(cfg.grid, intensity_scale=255.0)
+    torch.manual_seed(1)
+    net = PillarFeatureNet(grid, 16)
+    rng = np.random.default_rng(3)
+    pts = random_points(rng, 4000)
+    pts = np.c_[pts, rng.uniform(0, 0.3, (len(pts), len(grid.point_features) - pts.shape[1]))].astype(np.float32)
+    v = voxelize(pts, grid)
+    args = torch.from_numpy(v.points), torch.from_numpy(v.num_points).long(), torch.from_numpy(v.coords).long()
+    with torch.no_grad():
+        got, want = net(*args), _pillar_features_as_documented(net, *args)
+    assert (v.num_points > 1).sum() > 10 and want.abs().max() > 0.5
+    torch.testing.assert_close(got, want, atol=5e-5, rtol=1e-5)

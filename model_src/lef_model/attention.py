@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .sparse import mask_rows, sinusoid, take_rows, window_slots
+from .sparse import mask_rows, sinusoid, window_slots
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,8 @@ def partition(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int
 def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor:
     """Sinusoidal absolute position of each token inside its window: (T, 2) -> (T, dim)."""
     inner = (coords + shift) % window
-    return torch.cat([sinusoid(inner[:, 0], dim // 2, 2.0 * window),
-                      sinusoid(inner[:, 1], dim // 2, 2.0 * window)], dim=1)
+    table = sinusoid(torch.arange(window, device=coords.device), dim // 2, 2.0 * window)  # (window, dim / 2)
+    return torch.cat([table[inner[:, 0]], table[inner[:, 1]]], dim=1)
 
 
 def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Tensor, slot_token: Tensor,
@@ -41,26 +41,26 @@ def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Te
     q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens sit in the same slots
     as the queries and attend only within their set, to valid keys. slot (T,) and slot_token
     (n_sets * G,) from `window_slots`. Returns (T, d); a query with no valid key gets 0.
-    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast.
+    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast. The heads are
+    split once on the token set, head-major, so the gathers and transposes move T rows, not the
+    (about twice as many) padded slots.
     """
-    d = q.shape[1]
+    t, d = q.shape
     dh = d // heads
-
-    def to_sets(x: Tensor) -> Tensor:  # (T, C) -> (S, h, G, dh)
-        x = take_rows(x, slot_token).reshape(n_sets, set_size, heads, dh)
-        return x.transpose(1, 2)
-
-    ks, vs, masks = [], [], []
-    for k, v, key_valid in keys:
-        ks.append(to_sets(k))
-        vs.append(to_sets(v))
-        masks.append(torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size))
-    k_all, v_all = torch.cat(ks, dim=2), torch.cat(vs, dim=2)
-    mask = torch.cat(masks, dim=1).to(q.dtype)[:, None, None, :]  # (S, 1, 1, G * sources)
-    scores = to_sets(q) @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (S, h, G, G * src)
+    parts = [q] + [x for k, v, _ in keys for x in (k, v)]
+    split = torch.cat(parts, dim=1).reshape(t, len(parts) * heads, dh).transpose(0, 1)  # (n * h, T, dh)
+    split = torch.cat([split, split.new_zeros(split.shape[0], 1, dh)], dim=1)  # slot token T -> zeros
+    sets = torch.index_select(split, 1, slot_token).reshape(len(parts), heads, n_sets, set_size, dh)
+    k_all = torch.cat([sets[1 + 2 * i] for i in range(len(keys))], dim=2)  # (h, S, G * sources, dh)
+    v_all = torch.cat([sets[2 + 2 * i] for i in range(len(keys))], dim=2)
+    masks = [torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size)
+             for _, _, key_valid in keys]
+    mask = torch.cat(masks, dim=1).to(q.dtype)[None, :, None, :]  # (1, S, 1, G * sources)
+    scores = sets[0] @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (h, S, G, G * sources)
     attn = torch.softmax(scores, dim=-1) * mask
-    out = (attn @ v_all).transpose(1, 2).reshape(n_sets * set_size, d)
-    return take_rows(out, slot)
+    out = (attn @ v_all).reshape(heads, n_sets * set_size, dh)
+    out = torch.cat([out, out.new_zeros(heads, 1, dh)], dim=1)  # the trash slot -> zeros
+    return torch.index_select(out, 1, slot).transpose(0, 1).reshape(t, d)
 
 
 class WindowAttentionLayer(nn.Module):

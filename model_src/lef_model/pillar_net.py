@@ -25,16 +25,25 @@ class PillarFeatureNet(nn.Module):
         self.norm = nn.Sequential(nn.LayerNorm(out_dim), nn.ReLU())
 
     def forward(self, points: Tensor, num_points: Tensor, coords: Tensor) -> Tensor:
+        """The linear layer of the documented features, computed in an equal, cheaper form.
+
+        With q the points relative to the pillar centre, every feature is linear in q and the pillar's
+        mean of q, so linear(features) = q @ A + (b - mean(q) @ B): one small matrix product per point
+        and a constant per pillar that is added after the max (max(a + c) = max(a) + c).
+        """
         g = self.grid
-        s = points.shape[1]
+        p, s, f = points.shape
         point_valid = torch.arange(s, device=points.device)[None, :] < num_points[:, None]  # (P, S)
-        pts = torch.where(point_valid[..., None], points, torch.zeros_like(points))  # no NaN from padding
-        count = num_points.clamp(min=1).to(pts.dtype)[:, None]  # (P, 1)
-        mean = pts[..., :3].sum(dim=1) / count  # (P, 3)
-        centre = torch.stack([g.x_min + (coords[:, 1].to(pts.dtype) + 0.5) * g.voxel_size,
-                              g.y_min + (coords[:, 0].to(pts.dtype) + 0.5) * g.voxel_size], dim=1)
-        scaled = torch.cat([pts[..., 2:3], pts[..., 3:4] / g.intensity_scale, pts[..., 4:]], dim=-1)
-        feats = torch.cat([scaled, pts[..., :3] - mean[:, None], pts[..., :2] - centre[:, None]], dim=-1)
-        x = self.linear(feats)  # (P, S, C), finite since padding was zeroed
-        x = (x + (point_valid[..., None].to(x.dtype) - 1.0) * 1e4).amax(dim=1)  # (P, C); padding never wins
+        centre = torch.stack([g.x_min + (coords[:, 1].to(points.dtype) + 0.5) * g.voxel_size,
+                              g.y_min + (coords[:, 0].to(points.dtype) + 0.5) * g.voxel_size], dim=1)
+        centre = torch.cat([centre, centre.new_zeros(p, f - 2)], dim=1)  # (P, F): x, y only
+        q = torch.where(point_valid[..., None], points - centre[:, None], torch.zeros_like(points))  # no NaN
+        count = num_points.clamp(min=1).to(q.dtype)[:, None]  # (P, 1)
+        mean = q[..., :3].sum(dim=1) / count  # (P, 3) mean offset from the centre
+        w, b = self.linear.weight, self.linear.bias  # w (C, F + 3) over z, i, extras, x-mx, y-my, z-mz, x-cx, y-cy
+        per_point = torch.cat([(w[:, f - 2] + w[:, f + 1])[:, None], (w[:, f - 1] + w[:, f + 2])[:, None],
+                               (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2]],
+                              dim=1)  # (C, F) over q's columns x, y, z, i, extras
+        x = q @ per_point.T + (point_valid[..., None].to(q.dtype) - 1.0) * 1e4  # (P, S, C); padding never wins
+        x = x.amax(dim=1) + b - mean @ w[:, f - 2:f + 1].T  # (P, C)
         return self.norm(x) * (num_points[:, None] > 0).to(x.dtype)
