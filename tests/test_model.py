@@ -157,9 +157,11 @@ def test_pillar_net_equals_its_feature_by_feature_definition(fusion):
     net = PillarFeatureNet(grid, 16)
     rng = np.random.default_rng(3)
     pts = random_points(rng, 4000)
-    pts = np.c_[pts, rng.uniform(0, 0.3, (len(pts), len(grid.point_features) - pts.shape[1]))].astype(np.float32)
+    extra = rng.uniform(0, 0.3, (len(pts), len(grid.point_features) - pts.shape[1]))
+    pts = np.c_[pts, extra].astype(np.float32)
     v = voxelize(pts, grid)
-    args = torch.from_numpy(v.points), torch.from_numpy(v.num_points).long(), torch.from_numpy(v.coords).long()
+    args = (torch.from_numpy(v.points), torch.from_numpy(v.num_points).long(),
+            torch.from_numpy(v.coords).long())
     with torch.no_grad():
         got, want = net(*args), _pillar_features_as_documented(net, *args)
     assert (v.num_points > 1).sum() > 10 and want.abs().max() > 0.5

@@ -28,6 +28,8 @@ class ModelConfig:
     time_dim: int = 16  # sinusoidal time encoding width
     min_box_score: float = 0.05  # boxes below this score are marked invalid inside the graph
     foreground_threshold: float = 0.3  # seg score a token needs to join the next history state
+    calibration: bool = True  # inverse calibration of the history (off: the history stays in place)
+    window_fusion: bool = True  # the window attention layer of the fusion stage (off: the 2d -> d join only)
     center_sigma_min: float = 0.32  # metres: smallest Gaussian sigma of the centre heatmap target
 
     def __post_init__(self) -> None:

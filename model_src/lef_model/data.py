@@ -33,6 +33,11 @@ def frame_drop(rng: np.random.Generator, target: int, max_history: int, window: 
     return [*chosen.tolist(), target]
 
 
+def fixed_history(target: int, history: int) -> list[int]:
+    """Without FrameDrop: always the `history` frames right before `target` (fewer at the start), then it."""
+    return [*range(max(target - history, 0), target), target]
+
+
 def crop_grid(grid: Grid, half: float, pillars: int, history: int) -> Grid:
     """A training crop: a (2 half)-metre square grid with the same pillar size and smaller capacities."""
     return replace(grid, x_min=-half, x_max=half, y_min=-half, y_max=half, max_pillars=pillars,

@@ -31,12 +31,16 @@ class FusionStage(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.join = HistoryFusion(d, cfg.time_dim)
-        self.memory = nn.Linear(d + cfg.time_dim, d) if cfg.attention != "self" else None
-        self.attention = WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
+        cross = cfg.attention != "self" and cfg.window_fusion
+        self.memory = nn.Linear(d + cfg.time_dim, d) if cross else None
+        self.attention = (WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
+                          if cfg.window_fusion else None)
 
     def forward(self, x: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, level) -> Tensor:
         fused, has = self.join(x, history, hist_index, dt)
         fused = mask_rows(fused, level.valid)
+        if self.attention is None:
+            return fused
         memory = None
         if self.memory is not None:
             h, _ = self.join.history_tokens(history, hist_index, dt)
@@ -75,8 +79,9 @@ class LEF(nn.Module):
         dt = inputs[c.DT]
 
         pillar_x = self.embed(self.pillars(inputs[c.POINTS], num_points, pillar_coords))  # (P, d)
+        motion = inputs[c.PREV_FROM_CUR] if cfg.calibration else torch.eye(4)  # ablation: history in place
         coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
-                                                      history_valid, inputs[c.PREV_FROM_CUR])
+                                                      history_valid, motion)
         x = torch.cat([pillar_x, pillar_x.new_zeros(g.history_size, cfg.d_model)])  # (T, d)
         x = mask_rows(x, valid)
         levels = self.backbone.levels(coords, valid)

@@ -11,8 +11,9 @@ class PillarFeatureNet(nn.Module):
     """Per point: z, intensity (and any further channel, such as the time lag), offsets to the pillar's
     point mean (x, y, z) and to the pillar centre (x, y); a linear layer, the max over the pillar's valid
     points, then norm and ReLU on the pillar (normalising P pillars, not P x S points, is what keeps the
-    stage cheap on a CPU). Padded points and pillars give 0. Absolute x and y enter only through these offsets and the
-    pillar's cell, so the network is translation-equivariant in BEV: it trains on crops of the grid.
+    stage cheap on a CPU). Padded points and pillars give 0. Absolute x and y enter only through these
+    offsets and the pillar's cell, so the network is translation-equivariant in BEV: it trains on crops
+    of the grid.
 
     points (P, S, F), num_points (P,), coords (P, 2) -> (P, out_dim)
     """
@@ -40,10 +41,10 @@ class PillarFeatureNet(nn.Module):
         q = torch.where(point_valid[..., None], points - centre[:, None], torch.zeros_like(points))  # no NaN
         count = num_points.clamp(min=1).to(q.dtype)[:, None]  # (P, 1)
         mean = q[..., :3].sum(dim=1) / count  # (P, 3) mean offset from the centre
-        w, b = self.linear.weight, self.linear.bias  # w (C, F + 3) over z, i, extras, x-mx, y-my, z-mz, x-cx, y-cy
+        w, b = self.linear.weight, self.linear.bias  # (C, F + 3): z, i, extras, x-mx, y-my, z-mz, x-cx, y-cy
         per_point = torch.cat([(w[:, f - 2] + w[:, f + 1])[:, None], (w[:, f - 1] + w[:, f + 2])[:, None],
                                (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2]],
                               dim=1)  # (C, F) over q's columns x, y, z, i, extras
-        x = q @ per_point.T + (point_valid[..., None].to(q.dtype) - 1.0) * 1e4  # (P, S, C); padding never wins
+        x = q @ per_point.T + (point_valid[..., None].to(q.dtype) - 1.0) * 1e4  # (P, S, C); padding loses
         x = x.amax(dim=1) + b - mean @ w[:, f - 2:f + 1].T  # (P, C)
         return self.norm(x) * (num_points[:, None] > 0).to(x.dtype)

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
-from .data import SequenceSampler, crop_grid, frame_drop
+from .data import SequenceSampler, crop_grid, fixed_history, frame_drop
 from .losses import detection_loss
 from .model import LEF
 from .targets import build_targets
@@ -36,6 +36,7 @@ class TrainConfig:
     warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
     max_history: int = 2  # FrameDrop: each sample unrolls 0..max_history earlier frames
     history_window: int = 5  # ... drawn from this many frames before the target
+    frame_drop: bool = True  # off (an ablation): always the max_history frames right before the target
     crop: float = 25.6  # half-size (m) of the square crop trained on; its centre is drawn in the full grid
     crop_pillars: int = 8192  # crop capacities (the deployed grid keeps the model config's)
     crop_history: int = 1024
@@ -126,7 +127,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                 sampler, sampler_id = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg), seq
             rng = np.random.default_rng([cfg.seed, sample])
             target = int(rng.integers(cfg.history_window, cfg.frames_per_sequence))
-            indices = frame_drop(rng, target, cfg.max_history, cfg.history_window)
+            indices = (frame_drop(rng, target, cfg.max_history, cfg.history_window) if cfg.frame_drop
+                       else fixed_history(target, cfg.max_history))
             centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
                       rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
             out, last = unroll(net, sampler.passes(indices, centre), grid)

@@ -7,6 +7,7 @@ import importlib.util
 import json
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from .errors import LefError
 
@@ -69,6 +70,20 @@ def _run_export(args: argparse.Namespace) -> int:
     print(f"wrote {args.output}; parity over {parity.frames} frames (max |onnxruntime - torch|):")
     for name, diff in parity.max_abs.items():
         print(f"  {name:24s} {diff:.3g}")
+    return 0
+
+
+def _add_ablate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("plan", help="the ablation plan (JSON), e.g. experiments/ablations.json")
+    p.add_argument("out_dir", help="folder for the run checkpoints, results.json and RESULTS.md (resumes)")
+
+
+def _run_ablate(args: argparse.Namespace) -> int:
+    _train_extra("ablate")
+    from lef_model.ablation import run_plan
+
+    run_plan(args.plan, args.out_dir)
+    print(f"wrote {Path(args.out_dir) / 'RESULTS.md'} and results.json")
     return 0
 
 
@@ -254,6 +269,8 @@ Runner = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
     "train": ("train a model on the simulator (needs the train extra)", _add_train, _run_train),
     "export": ("export a checkpoint to parity-checked ONNX (train extra)", _add_export, _run_export),
+    "ablate": ("train and evaluate the paper's ablation variants from a plan (train extra)", _add_ablate,
+               _run_ablate),
     "simulate": ("write a simulated sequence as an MCAP recording", _add_simulate, _run_simulate),
     "demo": ("run the model over a simulated sequence: summary, AP, MCAP, JSON Lines, BEV picture",
              _add_demo, _run_demo),

@@ -1,0 +1,252 @@
+"""The paper's ablations on the synthetic benchmark: train every variant of a plan, evaluate them on the
+same held-out sequences, write the tables as Markdown and JSON (`lef ablate PLAN.json OUT_DIR`).
+
+A plan (JSON, see experiments/ablations.json) holds:
+  "model": ModelConfig overrides shared by every run (a smaller model than the shipped one is fine);
+  "train": TrainConfig overrides shared by every run (the budget);
+  "eval": {"seeds", "frames", "histories", "stride"}: validation sequences, and the history lengths
+          of the frame-length table (each scored on every `stride`-th frame from `max(histories)` on);
+  "runs": [{"name", "fusion", "attention"?, "model"?, "train"?, "seeds"?}]: one variant each, trained
+          once per training seed (default [0]);
+  "tables": [{"title", "paper", "runs", "columns"}]: which runs a table compares, and on what
+          ("overall", "large", "medium", "small", "speed", "history", "tokens").
+Training resumes where a run folder already holds a finished checkpoint, so an interrupted plan goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from lef_runtime import contract as c
+from lef_runtime.detector import Detector
+from lef_runtime.errors import InputError
+from lef_runtime.evaluation import check_seeds, ground_truth_of
+from lef_runtime.metrics import evaluate
+from lef_runtime.sim import simulate_sequence
+from lef_runtime.stacking import stack_sweeps
+from lef_runtime.voxelize import voxelize
+from tqdm import tqdm
+
+from .backend import TorchBackend
+from .checkpoint import load_checkpoint
+from .config import ModelConfig, default_config, variant_config
+from .train import TrainConfig, train
+
+SCORE_THRESHOLD = 0.05  # every run is scored on its detections above this (as `lef eval --score-threshold`)
+COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens")
+
+
+def load_plan(path: str | Path) -> dict:
+    """The plan at `path`, checked: InputError names the first thing wrong."""
+    plan = json.loads(Path(path).read_text())
+    for key in ("runs", "tables", "eval"):
+        if key not in plan:
+            raise InputError(str(path), f"a plan with {key!r}", f"keys {sorted(plan)}")
+    names = [run["name"] for run in plan["runs"]]
+    if len(set(names)) != len(names):
+        raise InputError(str(path), "distinct run names", str(names))
+    for table in plan["tables"]:
+        unknown = set(table["runs"]) - set(names)
+        bad = set(table["columns"]) - set(COLUMNS)
+        if unknown or bad:
+            raise InputError(str(path), f"tables naming known runs and columns of {COLUMNS}",
+                             f"{table['title']}: runs {sorted(unknown)}, columns {sorted(bad)}")
+    check_seeds(plan["eval"]["seeds"])
+    return plan
+
+
+def model_config(plan: dict, run: dict) -> ModelConfig:
+    """The run's ModelConfig: the default, the plan's shared overrides, the run's own, its fusion."""
+    values = {**plan.get("model", {}), **run.get("model", {})}
+    base = default_config()
+    grid = {**({"history_dim": values["d_model"]} if "d_model" in values else {}), **values.pop("grid", {})}
+    for key in ("stage_blocks", "coarse_capacity"):
+        if key in values:
+            values[key] = tuple(values[key])
+    base = replace(base, grid=replace(base.grid, **grid), **values)
+    return variant_config(run["fusion"], base, attention=run.get("attention", "self"))
+
+
+def train_config(plan: dict, run: dict, seed: int) -> TrainConfig:
+    values = {**plan.get("train", {}), **run.get("train", {})}
+    if "crop_coarse" in values:
+        values["crop_coarse"] = tuple(values["crop_coarse"])
+    return TrainConfig(model=model_config(plan, run), seed=seed, **values)
+
+
+def run_folder(out_dir: Path, run: dict, seed: int) -> Path:
+    return out_dir / "runs" / f"{run['name']}-seed{seed}"
+
+
+def train_run(plan: dict, run: dict, seed: int, out_dir: Path) -> Path:
+    """Train one variant (or resume it); the path of its checkpoint."""
+    return train(train_config(plan, run, seed), run_folder(out_dir, run, seed))
+
+
+def _predictions(out: dict[str, np.ndarray], threshold: float) -> dict:
+    keep = out[c.BOX_VALID].astype(bool) & (out[c.SCORES] >= threshold)
+    return {"boxes": out[c.BOXES][keep], "labels": out[c.LABELS][keep], "scores": out[c.SCORES][keep]}
+
+
+def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history: int | None = None,
+                        stride: int = 1, start: int = 0) -> dict:
+    """Score a checkpoint on the validation sequences.
+
+    history None: the recurrent loop over whole sequences (stacking: its trained number of frames).
+    history h: frame t is scored after exactly h earlier frames: LEF runs t-h..t from an empty state,
+    stacking stacks t-h..t, single frame ignores it. Scored frames: start, start + stride, ...
+    Returns {"results": metrics.evaluate(...), "history_tokens": mean per scored frame, "seconds"}.
+    """
+    model, _ = load_checkpoint(checkpoint)
+    cfg = model.cfg
+    backend = TorchBackend(model)
+    stacking = cfg.fusion == "early_to_early"
+    detector = None if stacking else Detector(backend, score_threshold=SCORE_THRESHOLD)
+    gts, preds, tokens = [], [], []
+    began = time.monotonic()
+    for seed in tqdm(seeds, desc=f"eval {checkpoint.parent.name} h={history}", unit="seq", leave=False):
+        sequence = simulate_sequence(seed, frames).frames
+        scored = range(start, frames, stride) if history is not None else range(frames)
+        if history is None and not stacking:
+            detector.reset()
+            for frame in sequence:
+                det = detector.step(frame.points, frame.pose, frame.timestamp)
+                gts.append(ground_truth_of(frame, cfg.grid))
+                preds.append({"boxes": det.boxes, "labels": det.labels, "scores": det.scores})
+                tokens.append(det.diagnostics.history_size)
+            continue
+        for t in scored:
+            frame = sequence[t]
+            h = cfg.stack_frames - 1 if history is None else history
+            if stacking:
+                picks = sequence[max(t - h, 0):t + 1]
+                stacked = stack_sweeps([f.points for f in picks], [f.pose for f in picks],
+                                       [f.timestamp for f in picks])
+                inputs = {**voxelize(stacked, cfg.grid).as_inputs(), **cfg.grid.empty_state(),
+                          c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, np.float32)}
+                preds.append(_predictions(backend.step(inputs), SCORE_THRESHOLD))
+                tokens.append(0)
+            else:
+                detector.reset()
+                for earlier in sequence[max(t - h, 0):t]:
+                    detector.step(earlier.points, earlier.pose, earlier.timestamp)
+                det = detector.step(frame.points, frame.pose, frame.timestamp)
+                preds.append({"boxes": det.boxes, "labels": det.labels, "scores": det.scores})
+                tokens.append(det.diagnostics.history_size)
+            gts.append(ground_truth_of(frame, cfg.grid))
+    return {"results": evaluate(gts, preds), "history_tokens": float(np.mean(tokens)),
+            "seconds": time.monotonic() - began}
+
+
+def _metric(results: dict, column: str, level: str = "LEVEL_2") -> dict[str, float | None]:
+    """3D AP and BEV AP of a column: overall (mean over classes), a vehicle size bucket or speed buckets."""
+    if column == "overall":
+        values = [m[level] for m in results["classes"].values() if m[level]["num_gt"]]
+        if not values:
+            return {"3d": None, "bev": None}
+        return {kind: float(np.mean([v[key] for v in values]))
+                for kind, key in (("3d", "ap_3d"), ("bev", "ap_bev"))}
+    if column in ("large", "medium", "small"):
+        m = results["breakdowns"]["size"]["vehicle"][column][level]
+        return {"3d": m["ap_3d"], "bev": m["ap_bev"]}
+    raise ValueError(column)
+
+
+def run_plan(plan_path: str | Path, out_dir: str | Path) -> dict:
+    """Train and evaluate every run of the plan; write results.json and RESULTS.md into out_dir."""
+    plan = load_plan(plan_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ev = plan["eval"]
+    seeds, frames, histories = ev["seeds"], ev["frames"], ev.get("histories", [])
+    needs_history = {name for t in plan["tables"] if "history" in t["columns"] for name in t["runs"]}
+    results: dict = {"plan": plan, "runs": {}}
+    for run in plan["runs"]:
+        entry = results["runs"].setdefault(run["name"], {"seeds": {}})
+        for seed in run.get("seeds", [0]):
+            began = time.monotonic()
+            ckpt = train_run(plan, run, seed, out)
+            trained_s = time.monotonic() - began
+            scores = {"train_seconds_this_call": trained_s,
+                      "full": _summary(evaluate_checkpoint(ckpt, seeds, frames))}
+            if run["name"] in needs_history:
+                start, stride = max(histories, default=0), ev.get("stride", 1)
+                scores["by_history"] = {
+                    str(h): _summary(evaluate_checkpoint(ckpt, seeds, frames, h, stride, start))
+                    for h in histories}
+            entry["seeds"][str(seed)] = scores
+            (out / "results.json").write_text(json.dumps(results, indent=2))
+    (out / "RESULTS.md").write_text(format_tables(results))
+    return results
+
+
+def _summary(evaluation: dict) -> dict:
+    r = evaluation["results"]
+    columns = {col: {lvl: _metric(r, col, lvl) for lvl in ("LEVEL_1", "LEVEL_2")}
+               for col in ("overall", "large", "medium", "small")}
+    speed = {bucket: v["LEVEL_2"]["ap_3d"] for bucket, v in r["breakdowns"]["speed"]["vehicle"].items()}
+    classes = {name: {lvl: m[lvl]["ap_3d"] for lvl in ("LEVEL_1", "LEVEL_2")}
+               for name, m in r["classes"].items()}
+    return {"columns": columns, "vehicle_speed_l2_3d": speed, "classes": classes,
+            "history_tokens": evaluation["history_tokens"], "eval_seconds": evaluation["seconds"]}
+
+
+def _fmt(values: list[float | None]) -> str:
+    """Mean over training seeds (x 100), with the spread where there are several."""
+    got = [v for v in values if v is not None]
+    if not got:
+        return "-"
+    if len(got) == 1:
+        return f"{100 * got[0]:.1f}"
+    return f"{100 * np.mean(got):.1f} ± {100 * np.std(got):.1f}"
+
+
+def format_tables(results: dict) -> str:
+    """Every table of the plan as Markdown: AP x 100, mean ± std over training seeds."""
+    plan, runs = results["plan"], results["runs"]
+    lines = ["# Ablations on the synthetic benchmark", "",
+             f"Evaluation: seeds {plan['eval']['seeds']}, {plan['eval']['frames']} frames each; AP x 100 "
+             "(mean ± std over training seeds where there are several). Plan: see results.json.", ""]
+    for table in plan["tables"]:
+        lines += [f"## {table['title']}", "", f"Paper: {table.get('paper', '-')}", ""]
+        header, rows = ["run"], []
+        for name in table["runs"]:
+            per_seed = list(runs.get(name, {}).get("seeds", {}).values())
+            row = [name]
+            for col in table["columns"]:
+                if col in ("overall", "large", "medium", "small"):
+                    for lvl in ("LEVEL_1", "LEVEL_2"):
+                        for kind in ("3d", "bev"):
+                            row.append(_fmt([s["full"]["columns"][col][lvl][kind] for s in per_seed]))
+                elif col == "speed":
+                    buckets = per_seed[0]["full"]["vehicle_speed_l2_3d"] if per_seed else {}
+                    for b in buckets:
+                        row.append(_fmt([s["full"]["vehicle_speed_l2_3d"][b] for s in per_seed]))
+                elif col == "history":
+                    for h in plan["eval"].get("histories", []):
+                        row.append(_fmt([s["by_history"][str(h)]["columns"]["overall"]["LEVEL_2"]["3d"]
+                                         for s in per_seed if "by_history" in s]))
+                elif col == "tokens":
+                    row.append(f"{np.mean([s['full']['history_tokens'] for s in per_seed]):.0f}"
+                               if per_seed else "-")
+            rows.append(row)
+        for col in table["columns"]:
+            if col in ("overall", "large", "medium", "small"):
+                header += [f"{col} L{lvl[-1]} {kind}" for lvl in ("LEVEL_1", "LEVEL_2")
+                           for kind in ("3D", "BEV")]
+            elif col == "speed":
+                first = next(iter(runs.values()), {}).get("seeds", {})
+                buckets = next(iter(first.values()))["full"]["vehicle_speed_l2_3d"] if first else {}
+                header += [f"vehicle L2 3D {b}" for b in buckets]
+            elif col == "history":
+                header += [f"L2 3D at {h} frames" for h in plan["eval"].get("histories", [])]
+            elif col == "tokens":
+                header.append("history tokens / step")
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,113 @@
+"""`lef ablate`: a plan trains its variants, scores them on the same sequences and writes the tables."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from lef_model.ablation import load_plan, model_config, run_plan, train_config
+from lef_model.data import fixed_history
+from lef_runtime.errors import InputError
+from model_fixtures import SMALL_GRID, frame_inputs, random_points, small_config
+
+GRID_KEYS = ("x_min", "x_max", "y_min", "y_max", "max_pillars", "max_points_per_pillar", "history_size",
+             "max_boxes")
+SMALL_MODEL = {"grid": {k: getattr(SMALL_GRID, k) for k in GRID_KEYS}, "d_model": 16, "heads": 2,
+               "pfn_dim": 16, "set_size": 16, "coarse_capacity": [128, 64], "time_dim": 8}
+TINY_TRAIN = {"steps": 2, "accumulate": 1, "warmup": 1, "frames_per_sequence": 6, "samples_per_sequence": 3,
+              "history_window": 3, "crop": 3.2, "crop_pillars": 128, "crop_history": 32,
+              "crop_coarse": [64, 32], "threads": 1, "checkpoint_every": 1}
+COLUMNS = ["overall", "large", "medium", "small", "speed", "history", "tokens"]
+
+
+def _plan(tmp_path, **changes):
+    plan = {"model": SMALL_MODEL, "train": TINY_TRAIN,
+            "eval": {"seeds": [0], "frames": 3, "histories": [1, 2], "stride": 1},
+            "runs": [{"name": "single", "fusion": "none"},
+                     {"name": "stacking", "fusion": "early_to_early"},
+                     {"name": "lef", "fusion": "late_to_early", "seeds": [0, 1]},
+                     {"name": "lef_fixed", "fusion": "late_to_early", "train": {"frame_drop": False},
+                      "model": {"calibration": False, "window_fusion": False}}],
+            "tables": [{"title": "everything", "paper": "-", "columns": COLUMNS,
+                        "runs": ["single", "stacking", "lef", "lef_fixed"]}]}
+    plan.update(changes)
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(plan))
+    return path
+
+
+def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
+    """Every run and training seed gets a checkpoint, scores at full length and per history length, and
+    a row in the Markdown table; a second call resumes (no retraining) and gives the same tables."""
+    out = tmp_path / "out"
+    results = run_plan(_plan(tmp_path), out)
+    assert set(results["runs"]) == {"single", "stacking", "lef", "lef_fixed"}
+    assert set(results["runs"]["lef"]["seeds"]) == {"0", "1"}
+    for name in ("single", "stacking", "lef", "lef_fixed"):
+        for scores in results["runs"][name]["seeds"].values():
+            assert set(scores["by_history"]) == {"1", "2"}
+            assert set(scores["full"]["columns"]) == {"overall", "large", "medium", "small"}
+    assert (out / "runs" / "lef-seed1" / "last.pt").is_file()
+    markdown = (out / "RESULTS.md").read_text()
+    rows = [line for line in markdown.splitlines() if line.startswith("| ")]
+    assert [r.split(" | ")[0][2:] for r in rows[1:]] == ["single", "stacking", "lef", "lef_fixed"]
+    assert "L2 3D at 2 frames" in rows[0] and "history tokens / step" in rows[0]
+    assert json.loads((out / "results.json").read_text())["runs"].keys() == results["runs"].keys()
+    again = run_plan(_plan(tmp_path), out)
+    assert all(s["train_seconds_this_call"] < 5 for r in again["runs"].values() for s in r["seeds"].values())
+    assert (out / "RESULTS.md").read_text().splitlines()[:5] == markdown.splitlines()[:5]
+
+
+def test_plans_with_unknown_runs_columns_or_training_seeds_are_refused(tmp_path):
+    bad_run = [{"title": "t", "runs": ["nope"], "columns": ["overall"]}]
+    with pytest.raises(InputError, match="nope"):
+        load_plan(_plan(tmp_path, tables=bad_run))
+    bad_column = [{"title": "t", "runs": ["lef"], "columns": ["colour"]}]
+    with pytest.raises(InputError, match="colour"):
+        load_plan(_plan(tmp_path, tables=bad_column))
+    with pytest.raises(InputError, match="validation seeds"):
+        load_plan(_plan(tmp_path, eval={"seeds": [1_000_000], "frames": 3}))
+
+
+def test_the_shipped_plan_is_valid_and_builds_each_variant(tmp_path):
+    """experiments/ablations.json names real variants; each builds the model it claims."""
+    from pathlib import Path
+
+    plan = load_plan(Path(__file__).resolve().parents[1] / "experiments" / "ablations.json")
+    configs = {run["name"]: model_config(plan, run) for run in plan["runs"]}
+    assert configs["stacking_3"].fusion == "early_to_early" and configs["lef_cross"].attention == "cross"
+    assert not configs["lef_no_calibration"].calibration
+    assert not configs["lef_no_window_attention"].window_fusion
+    assert configs["lef_all_tokens"].grid.history_size == configs["lef"].grid.max_pillars
+    run = next(r for r in plan["runs"] if r["name"] == "lef_no_framedrop")
+    assert not train_config(plan, run, 0).frame_drop
+
+
+def test_fixed_history_takes_the_adjacent_frames():
+    assert fixed_history(10, 3) == [7, 8, 9, 10] and fixed_history(1, 3) == [0, 1]
+
+
+def test_without_calibration_the_history_ignores_the_ego_motion():
+    """calibration=False: the history stays at its own cells whatever prev_from_cur says."""
+    from lef_model import LEF
+
+    outs = {}
+    for calibration in (True, False):
+        torch.manual_seed(0)
+        model = LEF(small_config(calibration=calibration)).eval()
+        torch.nn.init.constant_(model.heads.seg[-1].bias, 5.0)  # every token joins the history
+        pts = random_points(np.random.default_rng(0), 2000)
+        with torch.no_grad():
+            first = model(frame_inputs(model.cfg, pts))
+        state = {"history_features": first["next_history_features"].numpy(),
+                 "history_coords": first["next_history_coords"].numpy(),
+                 "history_valid": first["next_history_valid"].numpy()}
+        moved = np.eye(4, dtype=np.float32)
+        moved[0, 3] = 2.0
+        with torch.no_grad():
+            a = model(frame_inputs(model.cfg, pts, state, np.eye(4), 0.1))["boxes"]
+            b = model(frame_inputs(model.cfg, pts, state, moved, 0.1))["boxes"]
+        outs[calibration] = (a - b).abs().max().item()
+    assert outs[True] > 1e-4 and outs[False] == 0.0
