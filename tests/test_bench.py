@@ -117,6 +117,8 @@ def test_stacking_rows_account_for_every_stacked_point_and_grow_with_history(sta
         assert set(row["latency_ms"]) == {"stack", "voxelize", "graph", "total"}
         assert row["latency_ms"]["total"]["p50"] >= row["latency_ms"]["graph"]["p50"] > 0
     assert rows[1]["points_stacked"] > rows[0]["points_stacked"]
+    for row in rows:  # each stacking graph was sized to hold its stacked pillars
+        assert row["pillars_dropped"] == 0 and row["max_pillars"] >= row["pillars"]
 
 
 def test_variants_report_size_latency_and_the_eval_command_or_a_reason(report):

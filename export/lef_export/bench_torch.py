@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import torch
@@ -36,9 +37,15 @@ def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads
 # ---------------------------------------------------------------- arithmetic
 
 
-def export_stacking(base: Any, path: str | os.PathLike) -> None:
+def export_stacking(base: Any, path: str | os.PathLike, max_pillars: int | None = None) -> None:
     """Export `variant_config("early_to_early", base)` with random weights (seed 0) through lef_export,
-    parity gate included (stacked sweeps of simulated frames)."""
+    parity gate included (stacked sweeps of simulated frames). With max_pillars, the pillar capacity is
+    that and the coarse capacities grow in proportion (multiples of 256)."""
     torch.manual_seed(0)
-    model = LEF(variant_config("early_to_early", base)).eval()
+    cfg = variant_config("early_to_early", base)
+    if max_pillars is not None:
+        scale = max_pillars / cfg.grid.max_pillars
+        coarse = tuple(-(-int(n * scale) // 256) * 256 for n in cfg.coarse_capacity)
+        cfg = replace(cfg, grid=replace(cfg.grid, max_pillars=max_pillars), coarse_capacity=coarse)
+    model = LEF(cfg).eval()
     export_model(model, path, training={"note": "random weights: lef bench latency baseline"}, parity_count=2)

@@ -26,6 +26,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from .voxelize import voxelize
 
 BENCH_SEED = 7  # the fixed simulated validation sequence (training uses seeds >= 1,000,000)
 HISTORIES = (3, 6, 9)  # frames of history at which LEF and point stacking are compared
+STACKING_HEADROOM = 1.25  # stacking graphs hold 1.25x the stacked frame's pillars (LEF's P: 1.29x its worst)
 _LEF_MODEL = importlib.util.find_spec("lef_model")  # located, not imported (it imports torch)
 # the weights of the bundled model, where the train extra is installed
 BUNDLED_CHECKPOINT = (Path(_LEF_MODEL.origin).parent / "weights" / "lef.pt"
@@ -449,23 +451,42 @@ def torch_section(onnx_loop: dict, torch_loop_result: dict, grid: c.Grid) -> dic
             "same_grid": torch_loop_result.pop("grid") == grid.to_dict(), "loop": torch_loop_result}
 
 
+def stacked_pillars(frames: Sequence[RawFrame], grid: c.Grid) -> int:
+    """Non-empty pillars of the frames stacked into the last one (no capacity limit)."""
+    stacked = stack_sweeps(*([f[i] for f in frames] for i in range(3)))
+    return voxelize(stacked, replace(grid, point_features=c.STACKED_POINT_FEATURES,
+                                     max_pillars=max(len(stacked), 1))).num_pillars
+
+
+def stacking_capacity(pillars: int, grid: c.Grid) -> int:
+    """Pillar capacity of a stacking graph that keeps `pillars` with STACKING_HEADROOM to spare (a multiple
+    of 256, never below the LEF model's own)."""
+    return max(grid.max_pillars, -(-int(pillars * STACKING_HEADROOM) // 256) * 256)
+
+
 def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], histories: Sequence[int],
                      repeats: int, threads: int, checkpoint: str | os.PathLike | None, isolate: bool) -> dict:
-    """Point stacking (exported with the same backbone and capacities, random weights) at each history
-    length: latency, peak memory, drops; next to LEF's latency after as many frames of state."""
+    """Point stacking (the same backbone, random weights) at each history length: latency, peak memory,
+    drops; next to LEF's latency after as many frames of state. Stacked sweeps fill more pillars than one
+    sweep, so each length gets its own export whose pillar capacity (and coarse capacities, in proportion)
+    holds the stacked frame's pillars: stacking pays for its points, as in the paper, instead of dropping
+    them."""
     base, source = base_config(checkpoint, grid)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "early_to_early.onnx"
-        _progress(f"exporting the point-stacking variant ({source})")
-        from lef_export.bench_torch import export_stacking  # the train extra
+    from lef_export.bench_torch import export_stacking  # the train extra
 
-        export_stacking(base, path)
-        rows = []
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
         for h in histories:
+            pillars = stacked_pillars(sequence[:h + 1], grid)
+            capacity = stacking_capacity(pillars, grid)
+            path = Path(tmp) / f"early_to_early_{h}.onnx"
+            _progress(f"point stacking, {h} frames of history: exporting with P = {capacity} "
+                      f"({pillars} stacked pillars; {source})")
+            export_stacking(base, path, capacity)
             _progress(f"point stacking: {h} frames of history + the current one")
-            rows.append(run_isolated(stacking_step, str(path), sequence[:h + 1], repeats, threads,
-                                     isolate=isolate))
-    return {"architecture": source, "by_history": rows}
+            row = run_isolated(stacking_step, str(path), sequence[:h + 1], repeats, threads, isolate=isolate)
+            rows.append({**row, "max_pillars": capacity})
+    return {"architecture": source, "headroom": STACKING_HEADROOM, "by_history": rows}
 
 
 def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, threads: int,
@@ -587,9 +608,10 @@ def format_bench(report: dict) -> str:
 def format_stacking(report: dict) -> list[str]:
     s = report["stacking"]
     lef = {row["history"]: row for row in report["detector"].get("by_history", [])}
-    lines = [f"LEF against point stacking (same backbone and capacities; stacking: {s['architecture']})",
+    lines = [f"LEF against point stacking (same backbone; stacking: {s['architecture']}, its pillar "
+             f"capacity P sized to {s.get('headroom', 1.0)}x the stacked pillars)",
              f"{'history':>7}{'LEF p50':>9}{'stack p50':>10}{'p90':>8}{'(stack/vox/graph)':>22}"
-             f"{'peak MiB':>9}{'points':>10}{'dropped':>9}{'pillars':>8}{'dropped':>8}"]
+             f"{'peak MiB':>9}{'points':>10}{'dropped':>9}{'pillars':>8}{'P':>7}{'dropped':>8}"]
     for row in s["by_history"]:
         p = row["latency_ms"]
         split = "/".join(_ms(p[k]["p50"]) for k in ("stack", "voxelize", "graph"))
@@ -598,7 +620,7 @@ def format_stacking(report: dict) -> list[str]:
         lines.append(f"{row['history']:>7}{_ms(mine['latency_ms']['total']['p50'] if mine else None):>9}"
                      f"{_ms(p['total']['p50']):>10}{_ms(p['total']['p90']):>8}{split:>22}"
                      f"{row['peak_rss_mib']:>9.0f}{row['points_stacked']:>10,}{dropped:>9,}{row['pillars']:>8,}"
-                     f"{row['pillars_dropped']:>8,}")
+                     f"{row.get('max_pillars', 0):>7,}{row['pillars_dropped']:>8,}")
     lines.append("(ms; dropped points: beyond S per pillar or in pillars beyond P; "
                  "LEF's total is Detector.step)")
     return lines
