@@ -40,12 +40,16 @@ def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads
 def export_stacking(base: Any, path: str | os.PathLike, max_pillars: int | None = None) -> None:
     """Export `variant_config("early_to_early", base)` with random weights (seed 0) through lef_export,
     parity gate included (stacked sweeps of simulated frames). With max_pillars, the pillar capacity is
-    that and the coarse capacities grow in proportion (multiples of 256)."""
+    that and the coarse capacities grow in proportion (multiples of 256). Stacking reads no history, so
+    its history capacity is cut to 16 slots: it does not pay for LEF's K tokens."""
     torch.manual_seed(0)
     cfg = variant_config("early_to_early", base)
+    grid = replace(cfg.grid, history_size=min(cfg.grid.history_size, 16))
     if max_pillars is not None:
         scale = max_pillars / cfg.grid.max_pillars
         coarse = tuple(-(-int(n * scale) // 256) * 256 for n in cfg.coarse_capacity)
-        cfg = replace(cfg, grid=replace(cfg.grid, max_pillars=max_pillars), coarse_capacity=coarse)
+        cfg = replace(cfg, coarse_capacity=coarse)
+        grid = replace(grid, max_pillars=max_pillars)
+    cfg = replace(cfg, grid=grid)
     model = LEF(cfg).eval()
     export_model(model, path, training={"note": "random weights: lef bench latency baseline"}, parity_count=2)
