@@ -79,7 +79,7 @@ class LEF(nn.Module):
         dt = inputs[c.DT]
 
         pillar_x = self.embed(self.pillars(inputs[c.POINTS], num_points, pillar_coords))  # (P, d)
-        motion = inputs[c.PREV_FROM_CUR] if cfg.calibration else torch.eye(4)  # ablation: history in place
+        motion = inputs[c.PREV_FROM_CUR] if cfg.calibration else torch.eye(4, device=dt.device)  # ablation
         coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
                                                       history_valid, motion)
         x = torch.cat([pillar_x, pillar_x.new_zeros(g.history_size, cfg.d_model)])  # (T, d)
