@@ -254,3 +254,17 @@ def test_counts_add_up_on_a_simulated_frame_with_overflow():
     assert p.num_points.max() <= grid.max_points_per_pillar
     kept_dist = np.hypot(p.points[..., 0], p.points[..., 1])[:, 0]  # each pillar's nearest point
     assert (np.diff(kept_dist) >= -1e-4).all()  # pillars are in ascending nearest-point distance
+
+
+@pytest.mark.parametrize("grid", [GRID, Grid(x_min=-1e5, x_max=1e5, y_min=-1e5, y_max=1e5, voxel_size=0.005)])
+def test_the_point_order_is_cell_then_distance_then_input_index(grid):
+    """The packed-key sort (and, on a grid too fine to pack, its lexsort fallback) orders points by cell,
+    then distance, then input index, exactly as a three-key lexsort does."""
+    from lef_runtime.voxelize import _sort_by_cell_then_distance
+
+    rng = np.random.default_rng(5)
+    n = 20_000
+    cell = rng.integers(0, 300, n).astype(np.int64)
+    dist = np.round(rng.uniform(0, 70, n), 3)  # distances 1 mm apart or tied: ties fall back to the index
+    want = np.lexsort((np.arange(n), dist, cell))
+    np.testing.assert_array_equal(_sort_by_cell_then_distance(cell, dist, grid), want)
