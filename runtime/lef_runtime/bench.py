@@ -44,7 +44,7 @@ from .voxelize import voxelize
 
 BENCH_SEED = 7  # the fixed simulated validation sequence (training uses seeds >= 1,000,000)
 HISTORIES = (3, 6, 9)  # frames of history at which LEF and point stacking are compared
-STACKING_HEADROOM = 1.25  # stacking graphs hold 1.25x the stacked frame's pillars (LEF's P: 1.29x its worst)
+STACKING_HEADROOM = 1.25  # stacking graphs hold 1.25x the stacked frame's pillars
 _LEF_MODEL = importlib.util.find_spec("lef_model")  # located, not imported (it imports torch)
 # the weights of the bundled model, where the train extra is installed
 BUNDLED_CHECKPOINT = (Path(_LEF_MODEL.origin).parent / "weights" / "lef.pt"
