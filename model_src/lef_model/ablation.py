@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,8 +25,8 @@ import numpy as np
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
-from lef_runtime.evaluation import check_seeds, ground_truth_of
-from lef_runtime.metrics import evaluate
+from lef_runtime.evaluation import check_seeds, ground_truth_of, run_sequence
+from lef_runtime.metrics import SPEED_BUCKETS, evaluate
 from lef_runtime.sim import simulate_sequence
 from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
@@ -109,17 +110,14 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
     gts, preds, tokens = [], [], []
     began = time.monotonic()
     for seed in tqdm(seeds, desc=f"eval {checkpoint.parent.name} h={history}", unit="seq", leave=False):
-        sequence = simulate_sequence(seed, frames).frames
-        scored = range(start, frames, stride) if history is not None else range(frames)
-        if history is None and not stacking:
-            detector.reset()
-            for frame in sequence:
-                det = detector.step(frame.points, frame.pose, frame.timestamp)
-                gts.append(ground_truth_of(frame, cfg.grid))
-                preds.append({"boxes": det.boxes, "labels": det.labels, "scores": det.scores})
-                tokens.append(det.diagnostics.history_size)
+        if history is None and not stacking:  # the deployed loop over the whole sequence
+            run = run_sequence(detector, seed, frames)
+            gts += run.ground_truth
+            preds += run.predictions
+            tokens += [d.history_size for d in run.diagnostics]
             continue
-        for t in scored:
+        sequence = simulate_sequence(seed, frames).frames
+        for t in range(start, frames, stride) if history is not None else range(frames):
             frame = sequence[t]
             h = cfg.stack_frames - 1 if history is None else history
             if stacking:
@@ -205,48 +203,42 @@ def _fmt(values: list[float | None]) -> str:
     return f"{100 * np.mean(got):.1f} ± {100 * np.std(got):.1f}"
 
 
+def _mean_count(values: list[float | None]) -> str:
+    got = [v for v in values if v is not None]
+    return f"{np.mean(got):.0f}" if got else "-"
+
+
+def _cells(column: str, histories: list[int]) -> list[tuple[str, Callable[[dict], float | None], Callable]]:
+    """(header, value in one training seed's scores, formatter over the seeds) per cell of a column."""
+    if column in ("overall", "large", "medium", "small"):
+        return [(f"{column} L{lvl[-1]} {kind.upper()}",
+                 lambda s, lvl=lvl, kind=kind: s["full"]["columns"][column][lvl][kind], _fmt)
+                for lvl in ("LEVEL_1", "LEVEL_2") for kind in ("3d", "bev")]
+    if column == "speed":
+        return [(f"vehicle L2 3D {b}", lambda s, b=b: s["full"]["vehicle_speed_l2_3d"][b], _fmt)
+                for b in SPEED_BUCKETS]
+    if column == "history":
+        return [(f"L2 3D at {h} frames",
+                 lambda s, h=h: s["by_history"][str(h)]["columns"]["overall"]["LEVEL_2"]["3d"]
+                 if "by_history" in s else None, _fmt) for h in histories]
+    return [("history tokens / step", lambda s: s["full"]["history_tokens"], _mean_count)]
+
+
 def format_tables(results: dict) -> str:
     """Every table of the plan as Markdown: AP x 100, mean ± std over training seeds."""
     plan, runs = results["plan"], results["runs"]
+    histories = plan["eval"].get("histories", [])
     lines = ["# Ablations on the synthetic benchmark", "",
              f"Evaluation: seeds {plan['eval']['seeds']}, {plan['eval']['frames']} frames each; AP x 100 "
              "(mean ± std over training seeds where there are several). Plan: see results.json.", ""]
     for table in plan["tables"]:
-        lines += [f"## {table['title']}", "", f"Paper: {table.get('paper', '-')}", ""]
-        header, rows = ["run"], []
+        cells = [cell for col in table["columns"] for cell in _cells(col, histories)]
+        header = ["run"] + [head for head, _, _ in cells]
+        lines += [f"## {table['title']}", "", f"Paper: {table.get('paper', '-')}", "",
+                  "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for name in table["runs"]:
             per_seed = list(runs.get(name, {}).get("seeds", {}).values())
-            row = [name]
-            for col in table["columns"]:
-                if col in ("overall", "large", "medium", "small"):
-                    for lvl in ("LEVEL_1", "LEVEL_2"):
-                        for kind in ("3d", "bev"):
-                            row.append(_fmt([s["full"]["columns"][col][lvl][kind] for s in per_seed]))
-                elif col == "speed":
-                    buckets = per_seed[0]["full"]["vehicle_speed_l2_3d"] if per_seed else {}
-                    for b in buckets:
-                        row.append(_fmt([s["full"]["vehicle_speed_l2_3d"][b] for s in per_seed]))
-                elif col == "history":
-                    for h in plan["eval"].get("histories", []):
-                        row.append(_fmt([s["by_history"][str(h)]["columns"]["overall"]["LEVEL_2"]["3d"]
-                                         for s in per_seed if "by_history" in s]))
-                elif col == "tokens":
-                    row.append(f"{np.mean([s['full']['history_tokens'] for s in per_seed]):.0f}"
-                               if per_seed else "-")
-            rows.append(row)
-        for col in table["columns"]:
-            if col in ("overall", "large", "medium", "small"):
-                header += [f"{col} L{lvl[-1]} {kind}" for lvl in ("LEVEL_1", "LEVEL_2")
-                           for kind in ("3D", "BEV")]
-            elif col == "speed":
-                first = next(iter(runs.values()), {}).get("seeds", {})
-                buckets = next(iter(first.values()))["full"]["vehicle_speed_l2_3d"] if first else {}
-                header += [f"vehicle L2 3D {b}" for b in buckets]
-            elif col == "history":
-                header += [f"L2 3D at {h} frames" for h in plan["eval"].get("histories", [])]
-            elif col == "tokens":
-                header.append("history tokens / step")
-        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(row) + " |" for row in rows]
+            row = [name] + [fmt([value(s) for s in per_seed]) for _, value, fmt in cells]
+            lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     return "\n".join(lines)
