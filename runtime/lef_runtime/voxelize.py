@@ -91,9 +91,13 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     slot = np.repeat(slot_of_pillar, counts)
     keep = (slot >= 0) & (rank < s_cap)
 
-    out_points = np.zeros((p_cap * s_cap, f), dtype=np.float32)
-    out_points[slot[keep] * s_cap + rank[keep]] = points[rows_in[order[keep]], :f]
-    out_points = out_points.reshape(p_cap, s_cap, f)
+    # Rows move as one opaque 4F-byte item each: 1-D fancy indexing, several times faster than on
+    # (n, F) float rows.
+    row_item = np.dtype((np.void, 4 * f))
+    source = np.ascontiguousarray(points[:, :f], dtype=np.float32).view(row_item)[:, 0]
+    out_points = np.zeros(p_cap * s_cap, dtype=row_item)
+    out_points[slot[keep] * s_cap + rank[keep]] = source[rows_in[order[keep]]]
+    out_points = out_points.view(np.float32).reshape(p_cap, s_cap, f)
     num_points = np.zeros(p_cap, dtype=np.int32)
     num_points[: len(kept_pillars)] = np.minimum(counts[kept_pillars], s_cap)
     coords = np.zeros((p_cap, 2), dtype=np.int32)
@@ -117,12 +121,13 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
 
 
 def _sort_by_cell_then_distance(cell: np.ndarray, dist: np.ndarray, grid: Grid) -> np.ndarray:
-    """The order of the points by cell, then BEV distance, then input index: one argsort of a packed key.
+    """The order of the points by cell, then BEV distance, then input index: one sort of a packed key.
 
-    The key packs cell | distance | index into 63 bits. The distance is quantised to what bits are left
-    (the grid's farthest corner over 2**bits: 0.3 um for 120k points on the default grid, 9 um for 4M);
-    points closer than that in distance count as tied and keep their input order. A key that cannot
-    give the distance 16 bits falls back to an exact lexsort.
+    The key packs cell | distance | index into 63 bits; the keys are distinct, so the low bits of the
+    sorted keys are the order. The distance is quantised to what bits are left (the grid's farthest
+    corner over 2**bits: 0.3 um for 120k points on the default grid, 9 um for 4M); points closer than
+    that in distance count as tied and keep their input order. A key that cannot give the distance 16
+    bits falls back to an exact lexsort.
     """
     n = len(cell)
     cell_bits = max(grid.rows * grid.cols - 1, 1).bit_length()
@@ -134,4 +139,4 @@ def _sort_by_cell_then_distance(cell: np.ndarray, dist: np.ndarray, grid: Grid) 
     scale = (2**dist_bits - 1) / far
     quantised = np.minimum(dist * scale, 2**dist_bits - 1).astype(np.int64)
     key = (cell << (dist_bits + index_bits)) | (quantised << index_bits) | np.arange(n, dtype=np.int64)
-    return np.argsort(key)
+    return np.sort(key) & ((1 << index_bits) - 1)
