@@ -40,27 +40,31 @@ def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Te
 
     q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens sit in the same slots
     as the queries and attend only within their set, to valid keys. slot (T,) and slot_token
-    (n_sets * G,) from `window_slots`. Returns (T, d); a query with no valid key gets 0.
+    (n_sets * G,) from `window_slots`. Returns (T, d); a valid query with no valid key gets 0, and the
+    rows of invalid tokens (slot = the trash slot) are finite but meaningless: the caller masks them.
     Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast. The heads are
-    split once on the token set, head-major, so the gathers and transposes move T rows, not the
-    (about twice as many) padded slots.
+    split once on the token set, head-major, so the gathers and transposes move T rows, not the padded
+    slots. Empty slots gather token T - 1 and are masked as keys; nothing reads their outputs.
     """
     t, d = q.shape
     dh = d // heads
     parts = [q] + [x for k, v, _ in keys for x in (k, v)]
     split = torch.cat(parts, dim=1).reshape(t, len(parts) * heads, dh).transpose(0, 1)  # (n * h, T, dh)
-    split = torch.cat([split, split.new_zeros(split.shape[0], 1, dh)], dim=1)  # slot token T -> zeros
-    sets = torch.index_select(split, 1, slot_token).reshape(len(parts), heads, n_sets, set_size, dh)
-    k_all = torch.cat([sets[1 + 2 * i] for i in range(len(keys))], dim=2)  # (h, S, G * sources, dh)
-    v_all = torch.cat([sets[2 + 2 * i] for i in range(len(keys))], dim=2)
+    sets = torch.index_select(split, 1, slot_token.clamp(max=t - 1))
+    sets = sets.reshape(len(parts), heads, n_sets, set_size, dh)
     masks = [torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size)
              for _, _, key_valid in keys]
-    mask = torch.cat(masks, dim=1).to(q.dtype)[None, :, None, :]  # (1, S, 1, G * sources)
+    if len(keys) == 1:
+        k_all, v_all, mask = sets[1], sets[2], masks[0]
+    else:  # (h, S, G * sources, dh)
+        k_all = torch.cat([sets[1 + 2 * i] for i in range(len(keys))], dim=2)
+        v_all = torch.cat([sets[2 + 2 * i] for i in range(len(keys))], dim=2)
+        mask = torch.cat(masks, dim=1)
+    mask = mask.to(q.dtype)[None, :, None, :]  # (1, S, 1, G * sources)
     scores = sets[0] @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (h, S, G, G * sources)
     attn = torch.softmax(scores, dim=-1) * mask
     out = (attn @ v_all).reshape(heads, n_sets * set_size, dh)
-    out = torch.cat([out, out.new_zeros(heads, 1, dh)], dim=1)  # the trash slot -> zeros
-    return torch.index_select(out, 1, slot).transpose(0, 1).reshape(t, d)
+    return torch.index_select(out, 1, slot.clamp(max=n_sets * set_size - 1)).transpose(0, 1).reshape(t, d)
 
 
 class WindowAttentionLayer(nn.Module):

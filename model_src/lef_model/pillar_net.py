@@ -38,13 +38,15 @@ class PillarFeatureNet(nn.Module):
         centre = torch.stack([g.x_min + (coords[:, 1].to(points.dtype) + 0.5) * g.voxel_size,
                               g.y_min + (coords[:, 0].to(points.dtype) + 0.5) * g.voxel_size], dim=1)
         centre = torch.cat([centre, centre.new_zeros(p, f - 2)], dim=1)  # (P, F): x, y only
-        q = torch.where(point_valid[..., None], points - centre[:, None], torch.zeros_like(points))  # no NaN
+        q = torch.where(point_valid[..., None], points - centre[:, None], 0.0)  # (P, S, F), no NaN
         count = num_points.clamp(min=1).to(q.dtype)[:, None]  # (P, 1)
         mean = q[..., :3].sum(dim=1) / count  # (P, 3) mean offset from the centre
         w, b = self.linear.weight, self.linear.bias  # (C, F + 3): z, i, extras, x-mx, y-my, z-mz, x-cx, y-cy
         per_point = torch.cat([(w[:, f - 2] + w[:, f + 1])[:, None], (w[:, f - 1] + w[:, f + 2])[:, None],
-                               (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2]],
-                              dim=1)  # (C, F) over q's columns x, y, z, i, extras
-        x = q @ per_point.T + (point_valid[..., None].to(q.dtype) - 1.0) * 1e4  # (P, S, C); padding loses
-        x = x.amax(dim=1) + b - mean @ w[:, f - 2:f + 1].T  # (P, C)
+                               (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2],
+                               torch.full_like(w[:, :1], 1e4)], dim=1)  # (C, F + 1)
+        # q's columns x, y, z, i, extras, then valid - 1: the product puts -1e4 on padding, so it loses
+        # the max, with no separate pass over the (P, S, C) products.
+        q = torch.cat([q, point_valid[..., None].to(q.dtype) - 1.0], dim=2)
+        x = (q @ per_point.T).amax(dim=1) + b - mean @ w[:, f - 2:f + 1].T  # (P, C)
         return self.norm(x) * (num_points[:, None] > 0).to(x.dtype)
