@@ -10,29 +10,30 @@ from lef_model.sparse import window_slots
 
 
 def _naive(q, k, v, coords, valid, window, shift, set_size, heads):
-    """Loop over windows; inside one, tokens in row-major order split into sets of set_size."""
+    """Windows row by row in a snake (odd window rows right to left), tokens row-major inside each; the
+    whole sequence cut into consecutive sets of set_size, and full attention inside each set."""
     t, d = q.shape
     dh = d // heads
     out = torch.zeros(t, d)
     r, c = coords[:, 0] + shift, coords[:, 1] + shift
-    windows = {}
-    for i in range(t):
-        if valid[i]:
-            windows.setdefault((int(r[i]) // window, int(c[i]) // window), []).append(i)
-    for members in windows.values():
-        members.sort(key=lambda i: (int(r[i]) % window, int(c[i]) % window))
-        for s in range(0, len(members), set_size):
-            idx = torch.tensor(members[s:s + set_size])
-            for h in range(heads):
-                sl = slice(h * dh, (h + 1) * dh)
-                att = torch.softmax(q[idx, sl] @ k[idx, sl].T / dh**0.5, dim=-1)
-                out[idx, sl] = att @ v[idx, sl]
+
+    def order(i):
+        wr, wc = int(r[i]) // window, int(c[i]) // window
+        return (wr, -wc if wr % 2 else wc, int(r[i]) % window, int(c[i]) % window)
+
+    members = sorted((i for i in range(t) if valid[i]), key=order)
+    for s in range(0, len(members), set_size):
+        idx = torch.tensor(members[s:s + set_size])
+        for h in range(heads):
+            sl = slice(h * dh, (h + 1) * dh)
+            att = torch.softmax(q[idx, sl] @ k[idx, sl].T / dh**0.5, dim=-1)
+            out[idx, sl] = att @ v[idx, sl]
     return out
 
 
 @pytest.mark.parametrize("shift,set_size", [(0, 100), (5, 100), (0, 7), (5, 16)])
-def test_set_attention_equals_a_naive_per_window_loop(shift, set_size):
-    """Sparse tokens in 10 x 10 windows (regular and shifted, whole or split into sets) match the loop."""
+def test_set_attention_equals_a_naive_loop_over_the_window_order(shift, set_size):
+    """Sparse tokens in 10 x 10 windows (regular and shifted, in sets of 7 to 100) match the loop."""
     rng = np.random.default_rng(shift + set_size)
     shape, t, d, heads = (37, 43), 400, 16, 2
     cells = rng.choice(shape[0] * shape[1], 300, replace=False)
@@ -50,8 +51,9 @@ def test_set_attention_equals_a_naive_per_window_loop(shift, set_size):
     assert torch.allclose(got[valid], want[valid], atol=1e-5)
 
 
-def test_every_valid_token_gets_its_own_slot_even_when_windows_are_full():
-    """A fully occupied grid still fits: slots of valid tokens are unique and below the trash slot."""
+def test_every_valid_token_gets_its_own_slot_and_no_slot_is_padding_before_the_last_set():
+    """A fully occupied grid: slots of valid tokens are unique, below the trash slot, and fill the
+    slots from the first on; consecutive sets step between neighbouring windows only."""
     shape = (30, 30)
     rows, cols = np.meshgrid(np.arange(30), np.arange(30), indexing="ij")
     coords = torch.from_numpy(np.stack([rows.ravel(), cols.ravel()], 1))
@@ -61,6 +63,10 @@ def test_every_valid_token_gets_its_own_slot_even_when_windows_are_full():
         assert len(torch.unique(slot)) == 900
         assert int(slot.max()) < n_sets * 32
         assert torch.equal(slot_token[slot], torch.arange(900))
+        assert n_sets == -(-900 // 32) and torch.equal(torch.sort(slot).values, torch.arange(900))
+        wins = (coords[slot_token[:900]] + shift) // 10  # window (row, col) of each slot in order
+        step = (wins[1:] - wins[:-1]).abs().sum(dim=1)
+        assert int(step.max()) == 1  # the next token is in the same window or a neighbouring one
 
 
 def test_query_without_valid_keys_gets_zero():

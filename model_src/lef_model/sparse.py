@@ -92,33 +92,31 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
                  set_size: int) -> tuple[Tensor, Tensor, int]:
     """Assign tokens to attention sets: windows of window x window cells, shifted by `shift` cells.
 
-    Tokens are sorted by window, then row-major inside it; a window of n tokens fills
-    ceil(n / set_size) consecutive sets of `set_size` slots. Returns each token's slot (T,) in
+    Tokens are sorted by window, then row-major inside it, and cut into consecutive sets of
+    `set_size`. The windows are visited row by row, alternately left to right and right to left, so
+    consecutive windows are always neighbours: a set holds the tokens of one window, or the end of one
+    and the start of its neighbour. No slot is padding except at the very end, so the attention runs on
+    ceil(T / set_size) sets however the tokens fall. Returns each token's slot (T,) in
     [0, n_sets * set_size) (invalid tokens: the trash slot n_sets * set_size), the token of each slot
-    (n_sets * set_size,) (T where empty), and n_sets, the worst case, so no valid token overflows.
+    (n_sets * set_size,) (T where empty), and n_sets.
     """
     t = coords.shape[0]
     win_rows = (shape[0] + shift + window - 1) // window
     win_cols = (shape[1] + shift + window - 1) // window
     n_windows = win_rows * win_cols
-    n_sets = min(-(-t // set_size) + n_windows, t)
+    n_sets = -(-t // set_size)
     r, c = coords[:, 0] + shift, coords[:, 1] + shift
-    win = torch.where(valid, (r // window) * win_cols + c // window, torch.full_like(r, n_windows))
+    win_row, win_col = r // window, c // window
+    win_col = torch.where(win_row % 2 == 1, win_cols - 1 - win_col, win_col)  # the snake order
+    win = torch.where(valid, win_row * win_cols + win_col, torch.full_like(r, n_windows))
     key = win * (window * window) + (r % window) * window + c % window
-    order = torch.argsort(key)
-    sorted_win = win[order]
-    counts = torch.zeros(n_windows + 1, dtype=torch.int64, device=coords.device)
-    counts = counts.scatter_add(0, win, torch.ones_like(win))
-    starts = torch.cumsum(counts, 0) - counts
-    rank = torch.arange(t, device=coords.device) - starts[sorted_win]
-    sets = (counts + set_size - 1) // set_size
-    set_starts = torch.cumsum(sets, 0) - sets
-    slot_sorted = (set_starts[sorted_win] + rank // set_size) * set_size + rank % set_size
-    slot = torch.empty_like(slot_sorted).scatter(0, order, slot_sorted)
+    order = torch.argsort(key)  # valid tokens first (invalid ones sort last, into the trash window)
     trash = n_sets * set_size
-    slot = torch.where(valid & (slot < trash), slot, torch.full_like(slot, trash))
-    slot_token = torch.full((trash + 1,), t, dtype=torch.int64, device=coords.device)
-    slot_token = slot_token.scatter(0, slot, torch.arange(t, device=coords.device))[:trash]
+    position = torch.empty_like(order).scatter(0, order, torch.arange(t, device=coords.device))
+    slot = torch.where(valid, position, torch.full_like(position, trash))
+    slot_token = torch.where(valid[order], order, torch.full_like(order, t))
+    if trash > t:
+        slot_token = torch.cat([slot_token, slot_token.new_full((trash - t,), t)])
     return slot, slot_token, n_sets
 
 

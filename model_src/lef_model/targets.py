@@ -8,6 +8,8 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor
 
+INSIDE_WEIGHT = 2.0  # regression weight shared by the tokens inside one box
+
 
 @dataclass(frozen=True)
 class Targets:
@@ -31,8 +33,13 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
 
     boxes (G, 7) and labels (G,) in the current vehicle frame. Each box's heatmap is a Gaussian with
     sigma = max(sigma_min, min(l, w) / 4) around its centre; the valid token nearest to the centre is the
-    positive (value 1), so a centre in an empty cell still has a peak. Tokens whose Gaussian value is
-    >= 0.5 regress the box with the largest value there.
+    positive (value 1), so a centre in an empty cell still has a peak.
+
+    Regression: tokens whose Gaussian value is >= 0.5 regress the box with the largest value there,
+    weighted by that value. Every token inside a box also regresses it (the box with the largest Gaussian
+    value among those containing it), so a peak that lands on a car's visible side, far from the centre,
+    has learnt where the centre is; these tokens share a weight of `INSIDE_WEIGHT` per box (at most 1
+    each), so large boxes do not outweigh small ones.
     """
     t = coords.shape[0]
     classes = len(grid.class_names)
@@ -59,11 +66,18 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
     one_hot = torch.nn.functional.one_hot(labels.long(), classes).to(torch.float32)  # (G, C)
     heat = (gauss[:, :, None] * one_hot[None]).amax(dim=1)  # (T, C)
 
-    best_value, best = gauss.max(dim=1)  # (T,)
+    best = gauss.argmax(dim=1)  # (T,)
+    inside_value, inside_best = torch.where(inside, gauss + 1.0, torch.zeros_like(gauss)).max(dim=1)
+    in_box = inside_value > 0
+    best = torch.where(in_box, inside_best, best)  # inside a box: that box, else the nearest centre
+    per_box = torch.clamp(INSIDE_WEIGHT / inside.sum(dim=0).clamp(min=1), max=1.0)  # (G,)
+    inside_weight = per_box[best] * in_box.to(torch.float32)
     box = boxes[best]  # (T, 7)
     v = grid.voxel_size
     reg = torch.stack([(box[:, 0] - xy[:, 0]) / v, (box[:, 1] - xy[:, 1]) / v, box[:, 2],
                        torch.log(box[:, 3]), torch.log(box[:, 4]), torch.log(box[:, 5]),
                        torch.sin(box[:, 6]), torch.cos(box[:, 6])], dim=1)
-    weight = torch.where(best_value >= 0.5, best_value, torch.zeros_like(best_value))
+    value = gauss.gather(1, best[:, None])[:, 0]  # the assigned box's Gaussian value
+    centre_weight = torch.where(value >= 0.5, value, torch.zeros_like(value))
+    weight = torch.maximum(centre_weight, inside_weight)
     return Targets(fg, heat, reg, weight)

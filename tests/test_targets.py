@@ -1,0 +1,54 @@
+"""Training targets: heatmap peaks and which tokens regress which box, with what weight."""
+
+from __future__ import annotations
+
+import torch
+from lef_model.targets import INSIDE_WEIGHT, build_targets, token_centres
+from lef_runtime.contract import Grid
+
+GRID = Grid()
+
+
+def _all_cells_near(x: float, y: float, radius: float) -> torch.Tensor:
+    """Every cell whose centre lies within `radius` metres (BEV square) of (x, y), as (T, 2) rows, cols."""
+    v = GRID.voxel_size
+    cols = torch.arange(int((x - radius - GRID.x_min) / v), int((x + radius - GRID.x_min) / v) + 1)
+    rows = torch.arange(int((y - radius - GRID.y_min) / v), int((y + radius - GRID.y_min) / v) + 1)
+    r, c = torch.meshgrid(rows, cols, indexing="ij")
+    return torch.stack([r.reshape(-1), c.reshape(-1)], dim=1)
+
+
+def test_a_car_seen_only_on_its_side_has_a_peak_and_every_side_token_regresses_its_centre():
+    """Tokens on the visible side only: the nearest gets heat 1, all of them regress the car with
+    offsets that point at its centre, and their weights share INSIDE_WEIGHT."""
+    car = torch.tensor([[10.0, 5.0, 0.8, 4.4, 1.9, 1.6, 0.0]])
+    cells = _all_cells_near(10.0, 5.0, 3.0)
+    xy = token_centres(GRID, cells)
+    side = (xy[:, 1] - 5.0 > 0.6) & ((xy[:, 0] - 10.0).abs() < 2.2) & (xy[:, 1] - 5.0 < 0.95)
+    coords = cells[side]
+    t = build_targets(GRID, coords, torch.ones(len(coords), dtype=torch.bool), car, torch.tensor([0]), 0.32)
+    assert len(coords) > 10 and (t.foreground == 1).all()
+    assert t.heatmap[:, 0].max() == 1.0 and (t.heatmap[:, 1:] == 0).all()
+    assert (t.regression_weight > 0).all()
+    side_xy = token_centres(GRID, coords)
+    centre = side_xy + t.regression[:, :2] * GRID.voxel_size
+    torch.testing.assert_close(centre, car[:, :2].expand_as(centre), atol=1e-4, rtol=0)
+    peak = t.heatmap[:, 0].argmax()
+    off_peak = torch.arange(len(coords)) != peak
+    torch.testing.assert_close(t.regression_weight[off_peak].sum(),
+                               torch.tensor(INSIDE_WEIGHT * (len(coords) - 1) / len(coords)))
+
+
+def test_tokens_outside_every_box_regress_only_near_a_centre_and_small_boxes_weigh_one_per_token():
+    """Outside all boxes, only Gaussian values >= 0.5 regress; a pedestrian with two tokens gives each
+    weight 1 (the per-box share is capped at 1), and a token far from everything has weight 0."""
+    ped = torch.tensor([[-5.0, -5.0, 0.9, 0.8, 0.8, 1.8, 0.0]])
+    cells = _all_cells_near(-5.0, -5.0, 2.0)
+    t = build_targets(GRID, cells, torch.ones(len(cells), dtype=torch.bool), ped, torch.tensor([1]), 0.32)
+    xy = token_centres(GRID, cells)
+    inside = ((xy - ped[:, :2]).abs() <= 0.4).all(dim=1)
+    assert 2 <= int(inside.sum()) <= 9
+    assert (t.regression_weight[inside] >= min(1.0, INSIDE_WEIGHT / int(inside.sum())) - 1e-6).all()
+    far = (xy - ped[:, :2]).abs().amax(dim=1) > 1.5
+    assert far.any() and (t.regression_weight[far] == 0).all()
+    assert (t.foreground[~inside] == 0).all() and (t.foreground[inside] == 1).all()
