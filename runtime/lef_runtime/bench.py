@@ -143,29 +143,37 @@ def loop_stats(diagnostics: Sequence[Diagnostics], read_ms: Sequence[float] | No
 # ---------------------------------------------------------------- sections (each runs in one process)
 
 
-def _lef_at_history(detector: Detector, frames: Sequence[RawFrame], history: int, repeats: int) -> dict:
-    """Detector.step latency of frame `history` with exactly `history` frames of state, `repeats` times."""
-    detector.reset()
-    for points, pose, t in frames[:history]:
-        detector.step(points, pose, t)
-    state = detector.state
-    diagnostics = []
-    for _ in range(repeats + 1):  # the first repeat warms the restored state's buffers
-        detector.restore(state)
-        diagnostics.append(detector.step(*frames[history]).diagnostics)
-    return {"history": history, "history_tokens": diagnostics[-1].history_size,
-            "latency_ms": _stages([d.latency_ms for d in diagnostics[1:]])}
+def lef_by_history(detector: Detector, frames: Sequence[RawFrame], histories: Sequence[int],
+                   repeats: int) -> list[dict]:
+    """Detector.step latency of one frame, the last of `frames`, with exactly h earlier frames of state
+    for each h in `histories`; the lengths take turns, `repeats` rounds after one warm-up round, so a
+    drift in the machine's speed spreads over all of them alike."""
+    current = frames[-1]
+    states = {}
+    for h in histories:
+        detector.reset()
+        for points, pose, t in frames[len(frames) - 1 - h:-1]:
+            detector.step(points, pose, t)
+        states[h] = detector.state
+    diagnostics: dict[int, list] = {h: [] for h in histories}
+    for _ in range(repeats + 1):
+        for h in histories:
+            detector.restore(states[h])
+            diagnostics[h].append(detector.step(*current).diagnostics)
+    return [{"history": h, "history_tokens": diagnostics[h][-1].history_size,
+             "latency_ms": _stages([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
 
 
 def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, timed: int, threads: int,
                   histories: Sequence[int] = ()) -> dict:
     """The Detector loop over frames[:warmup + timed] (the first `warmup` untimed), then LEF at each
-    history length h: frame h stepped `timed` times from the state after frames 0..h-1."""
+    history length h: frame max(histories) stepped `timed` times from the state of the h frames before it."""
     detector = Detector(model, threads=threads)
     diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
     result = loop_stats(diagnostics[warmup:])
     result["warmup"] = warmup
-    result["by_history"] = [_lef_at_history(detector, frames, h, timed) for h in histories]
+    last = max(histories, default=0)
+    result["by_history"] = lef_by_history(detector, frames[:last + 1], histories, timed) if histories else []
     return result
 
 
@@ -467,7 +475,8 @@ def stacking_capacity(pillars: int, grid: c.Grid) -> int:
 def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], histories: Sequence[int],
                      repeats: int, threads: int, checkpoint: str | os.PathLike | None, isolate: bool) -> dict:
     """Point stacking (the same backbone, random weights) at each history length: latency, peak memory,
-    drops; next to LEF's latency after as many frames of state. Stacked sweeps fill more pillars than one
+    drops; next to LEF's latency after as many frames of state. Every length ends on the same current
+    frame, sequence[max(histories)], as LEF's rows do. Stacked sweeps fill more pillars than one
     sweep, so each length gets its own export whose pillar capacity (and coarse capacities, in proportion)
     holds the stacked frame's pillars: stacking pays for its points, as in the paper, instead of dropping
     them."""
@@ -475,16 +484,18 @@ def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], his
     from lef_export.bench_torch import export_stacking  # the train extra
 
     rows = []
+    last = max(histories)
     with tempfile.TemporaryDirectory() as tmp:
         for h in histories:
-            pillars = stacked_pillars(sequence[:h + 1], grid)
+            frames = sequence[last - h:last + 1]
+            pillars = stacked_pillars(frames, grid)
             capacity = stacking_capacity(pillars, grid)
             path = Path(tmp) / f"early_to_early_{h}.onnx"
             _progress(f"point stacking, {h} frames of history: exporting with P = {capacity} "
                       f"({pillars} stacked pillars; {source})")
             export_stacking(base, path, capacity)
             _progress(f"point stacking: {h} frames of history + the current one")
-            row = run_isolated(stacking_step, str(path), sequence[:h + 1], repeats, threads, isolate=isolate)
+            row = run_isolated(stacking_step, str(path), frames, repeats, threads, isolate=isolate)
             rows.append({**row, "max_pillars": capacity})
     return {"architecture": source, "headroom": STACKING_HEADROOM, "by_history": rows}
 
