@@ -60,9 +60,14 @@ class Upsample(nn.Module):
         self.proj = nn.Sequential(nn.Linear(2 * dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, fine_x: Tensor, coarse_x: Tensor, fine: Level, coarse: Level) -> Tensor:
+        """fine_x + proj(cat[fine_x, parent's features]), the first linear layer split by input: the
+        parent's part is computed on the coarse tokens and gathered (no concatenation of T rows)."""
+        d = fine_x.shape[1]
         parent = lookup(coarse.index, fine.coords[:, 0] // 2, fine.coords[:, 1] // 2, coarse.shape)
-        out = fine_x + self.proj(torch.cat([fine_x, take_rows(coarse_x, parent)], dim=1))
-        return mask_rows(out, fine.valid)
+        first = self.proj[0]
+        pre = nn.functional.linear(fine_x, first.weight[:, :d], first.bias) \
+            + take_rows(coarse_x @ first.weight[:, d:].T, parent)
+        return mask_rows(fine_x + self.proj[1:](pre), fine.valid)
 
 
 class Backbone(nn.Module):

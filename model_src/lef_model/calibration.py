@@ -78,5 +78,12 @@ class HistoryFusion(nn.Module):
         return mask_rows(h, has), has
 
     def forward(self, cur: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor) -> tuple[Tensor, Tensor]:
-        h, has = self.history_tokens(history, hist_index, dt)
-        return self.reduce(torch.cat([cur, h], dim=1)), has
+        """reduce(cat[cur, history at the token, tau]) with its first linear layer split by input: the
+        history's and tau's part is computed on the K history rows and then gathered, so the T tokens
+        need neither the concatenation nor the wider product (the same function, fewer operations)."""
+        d = cur.shape[1]
+        first = self.reduce[0]
+        w_cur, w_hist, w_tau = first.weight[:, :d], first.weight[:, d:2 * d], first.weight[:, 2 * d:]
+        hist_part = history @ w_hist.T + self.time(dt)[None] @ w_tau.T  # (K, d)
+        pre = nn.functional.linear(cur, w_cur, first.bias) + take_rows(hist_part, hist_index)  # none: + 0
+        return self.reduce[1:](pre), hist_index < history.shape[0]
