@@ -191,3 +191,23 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
             "assert matmul_rate(1, size=64, repeats=1)['macs_per_s'] > 0 and sys.modules['torch'] is None\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_int8_keeps_the_tiny_products_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
+    """The pillar net's (5, C) product (with its 1e4 padding penalty) and the heads' output layers stay
+    float32 MatMul / Gemm; the wide products become dynamically quantized ones."""
+    import onnx
+    from lef_runtime.bench import make_variants, small_products
+
+    source = onnx.load(str(small_onnx))
+    weights = {init.name: init for init in source.graph.initializer}
+    small = small_products(source)
+    penalty = [n.name for n in source.graph.node if n.name in small and n.input[1] in weights
+               and np.abs(onnx.numpy_helper.to_array(weights[n.input[1]])).max() >= 1e4]
+    assert len(penalty) == 1  # the pillar net's product is among them
+    int8 = onnx.load(make_variants(small_onnx, tmp_path)["int8"]["path"])
+    quantized = [n.name for n in int8.graph.node if n.op_type in ("MatMulInteger", "DynamicQuantizeMatMul")]
+    floats = [n.name for n in int8.graph.node if n.op_type in ("MatMul", "Gemm")]
+    assert not {f"{name}{suffix}_quant" for name in small for suffix in ("", "_MatMul")} & set(quantized)
+    assert all(any(f in (name, name + "_MatMul") for f in floats) for name in small)
+    assert len(quantized) >= 10

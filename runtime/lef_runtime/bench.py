@@ -52,6 +52,7 @@ BUNDLED_CHECKPOINT = (Path(_LEF_MODEL.origin).parent / "weights" / "lef.pt"
 MATMUL_SIZE = 1024  # the reference matrix product: (n x n) @ (n x n) float32
 # ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
 FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
+INT8_MIN_ROWS = 16  # products whose constant weight has a shorter side stay float32 in the int8 variant
 AP_SEEDS = (0, 1)  # validation seeds `--variants-ap` evaluates on
 REAL_TIME_MS = 100.0  # 10 Hz
 
@@ -341,6 +342,18 @@ def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any
     return default_config(grid=grid, d_model=grid.history_dim), "default_config on the model's grid"
 
 
+def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
+    """Names of the MatMul / Gemm nodes whose constant 2-D weight has a side shorter than `min_rows`.
+
+    int8 leaves these in float32: they cost next to nothing (the pillar net's input product and the
+    heads' output layers), and the pillar net's (5, C) weight carries the 1e4 padding penalty, whose
+    int8 scale would round every other weight in it to 0."""
+    weights = {init.name: list(init.dims) for init in proto.graph.initializer}
+    return [node.name for node in proto.graph.node if node.op_type in ("MatMul", "Gemm")
+            and any(name in weights and len(weights[name]) == 2 and min(weights[name]) < min_rows
+                    for name in node.input[1:2])]
+
+
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
     """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
     try:
@@ -366,13 +379,16 @@ def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     path = out / f"{stem}.int8.onnx"
-    quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8)
+    small = small_products(source)
+    # quantize_dynamic first splits a Gemm into <name>_MatMul + <name>_Add: exclude both spellings
+    quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8, per_channel=True,
+                     nodes_to_exclude=small + [f"{name}_MatMul" for name in small])
     quantized = onnx.load(str(path))
     if not quantized.metadata_props:  # keep the contract metadata the runtime reads
         for prop in source.metadata_props:
             quantized.metadata_props.add(key=prop.key, value=prop.value)
         onnx.save(quantized, str(path))
-    variants["int8"] = {"path": str(path)}
+    variants["int8"] = {"path": str(path), "per_channel": True, "kept_fp32": small}
     recorded = {p.key: p.value for p in source.metadata_props}.get(c.CHECKSUM_KEY)
     for entry in variants.values():  # a converted copy records its own checksum
         if recorded and "path" in entry:
