@@ -348,10 +348,9 @@ def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
     int8 leaves these in float32: they cost next to nothing (the pillar net's input product and the
     heads' output layers), and the pillar net's (5, C) weight carries the 1e4 padding penalty, whose
     int8 scale would round every other weight in it to 0."""
-    weights = {init.name: list(init.dims) for init in proto.graph.initializer}
+    shapes = {init.name: list(init.dims) for init in proto.graph.initializer}
     return [node.name for node in proto.graph.node if node.op_type in ("MatMul", "Gemm")
-            and any(name in weights and len(weights[name]) == 2 and min(weights[name]) < min_rows
-                    for name in node.input[1:2])]
+            and len(shapes.get(node.input[1], [])) == 2 and min(shapes[node.input[1]]) < min_rows]
 
 
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
