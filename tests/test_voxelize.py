@@ -267,4 +267,16 @@ def test_the_point_order_is_cell_then_distance_then_input_index(grid):
     cell = rng.integers(0, 300, n).astype(np.int64)
     dist = np.round(rng.uniform(0, 70, n), 3)  # distances 1 mm apart or tied: ties fall back to the index
     want = np.lexsort((np.arange(n), dist, cell))
-    np.testing.assert_array_equal(_sort_by_cell_then_distance(cell, dist, grid), want)
+    order, cell_sorted = _sort_by_cell_then_distance(cell, dist, grid)
+    np.testing.assert_array_equal(order, want)
+    np.testing.assert_array_equal(cell_sorted, cell[want])
+
+
+def test_the_stable_argsort_keeps_ties_in_index_order():
+    from lef_runtime.voxelize import _stable_argsort
+
+    rng = np.random.default_rng(6)
+    distinct = rng.permutation(5000).astype(np.float64)
+    tied = np.round(rng.uniform(0, 10, 5000), 1)  # about 100 distinct values: many exact ties
+    for values in (distinct, tied, np.zeros(0)):
+        np.testing.assert_array_equal(_stable_argsort(values), np.argsort(values, kind="stable"))

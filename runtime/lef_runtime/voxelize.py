@@ -54,42 +54,45 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     """
     p_cap, s_cap, f = grid.max_pillars, grid.max_points_per_pillar, len(grid.point_features)
     n_in = len(points)
-    finite = np.isfinite(points[:, 0])
-    for i in range(1, f):  # only the columns the model reads; column by column is faster than .all(axis=1)
-        finite &= np.isfinite(points[:, i])
+    columns = np.ascontiguousarray(points[:, :f].T)  # (F, N): each column contiguous, fast to scan
+    x, y, z = columns[0], columns[1], columns[2]
     # The range test compares exactly, against the bounds as the points' dtype writes them (a float32
-    # -51.2 is at x_min, so in; a float32 51.2 is at x_max, so out). The cell is computed in float64:
-    # float32 arithmetic (NumPy 2 keeps Python-float operands weak) would round points just below
-    # x_max / y_max out of the grid and move points across cell edges.
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    # -51.2 is at x_min, so in; a float32 51.2 is at x_max, so out). NaN and Inf fail it, so only the
+    # columns after z need their own finiteness test. The cell is computed in float64: float32
+    # arithmetic (NumPy 2 keeps Python-float operands weak) would round points just below x_max /
+    # y_max out of the grid and move points across cell edges.
     lo = np.array([grid.x_min, grid.y_min, grid.z_min]).astype(points.dtype)
     hi = np.array([grid.x_max, grid.y_max, grid.z_max]).astype(points.dtype)
-    inside = finite & (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1]) & (z >= lo[2]) & (z < hi[2])
+    inside = (x >= lo[0]) & (x < hi[0]) & (y >= lo[1]) & (y < hi[1]) & (z >= lo[2]) & (z < hi[2])
+    for i in range(3, f):
+        inside &= np.isfinite(columns[i])
     rows_in = np.flatnonzero(inside)  # input rows kept, in input order
+    nonfinite = int(np.count_nonzero(~np.isfinite(columns[:, ~inside]).all(axis=0)))  # among rows out
     x, y = x[rows_in].astype(np.float64), y[rows_in].astype(np.float64)
     # row = floor((y - y_min)/v), col = floor((x - x_min)/v); the clip only catches the float32
     # rounding of the bounds (a float32 x_min lies a hair below x_min) and a quotient that rounds up
     # to the cell count for a point just below the upper edge.
-    col = np.clip(np.floor((x - grid.x_min) / grid.voxel_size), 0, grid.cols - 1).astype(np.int64)
-    row = np.clip(np.floor((y - grid.y_min) / grid.voxel_size), 0, grid.rows - 1).astype(np.int64)
-
+    col = _cell_index(x, grid.x_min, grid.voxel_size, grid.cols)
+    row = _cell_index(y, grid.y_min, grid.voxel_size, grid.rows)
     cell = row * grid.cols + col
-    dist = np.hypot(x, y)
-    order = _sort_by_cell_then_distance(cell, dist, grid)
-    cell_sorted = cell[order]
+    x *= x
+    y *= y
+    dist = np.sqrt(np.add(x, y, out=x), out=x)  # BEV distance to the vehicle origin
+    order, cell_sorted = _sort_by_cell_then_distance(cell, dist, grid)
     first_of_cell = np.ones(len(cell_sorted), dtype=bool)  # empty when no point is inside
-    first_of_cell[1:] = cell_sorted[1:] != cell_sorted[:-1]
+    np.not_equal(cell_sorted[1:], cell_sorted[:-1], out=first_of_cell[1:])
     starts = np.flatnonzero(first_of_cell)
     counts = np.diff(np.r_[starts, len(cell_sorted)])
     rank = np.arange(len(cell_sorted)) - np.repeat(starts, counts)  # rank inside the pillar
 
-    pillar_order = np.argsort(dist[order][starts], kind="stable")  # pillars by nearest point, then cell
+    first = order[starts]  # each pillar's nearest point
+    pillar_order = _stable_argsort(dist[first])  # pillars by nearest point, then cell
     n_pillars = len(starts)
     kept_pillars = pillar_order[:p_cap]
     slot_of_pillar = np.full(n_pillars, -1, dtype=np.int64)
     slot_of_pillar[kept_pillars] = np.arange(len(kept_pillars))
     slot = np.repeat(slot_of_pillar, counts)
-    keep = (slot >= 0) & (rank < s_cap)
+    keep = np.flatnonzero((slot >= 0) & (rank < s_cap))
 
     # Rows move as one opaque 4F-byte item each: 1-D fancy indexing, several times faster than on
     # (n, F) float rows.
@@ -101,7 +104,7 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     num_points = np.zeros(p_cap, dtype=np.int32)
     num_points[: len(kept_pillars)] = np.minimum(counts[kept_pillars], s_cap)
     coords = np.zeros((p_cap, 2), dtype=np.int32)
-    first = order[starts[kept_pillars]]
+    first = first[kept_pillars]
     coords[: len(kept_pillars), 0] = row[first]
     coords[: len(kept_pillars), 1] = col[first]
 
@@ -111,8 +114,8 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
         num_points=num_points,
         coords=coords,
         points_in=n_in,
-        dropped_nonfinite=int(n_in - np.count_nonzero(finite)),
-        dropped_out_of_range=int(np.count_nonzero(finite) - len(rows_in)),
+        dropped_nonfinite=nonfinite,
+        dropped_out_of_range=n_in - nonfinite - len(rows_in),
         dropped_point_overflow=int(np.maximum(counts[kept_pillars] - s_cap, 0).sum()),
         dropped_pillar_overflow=in_dropped_pillars,
         pillars_total=n_pillars,
@@ -120,23 +123,48 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     )
 
 
-def _sort_by_cell_then_distance(cell: np.ndarray, dist: np.ndarray, grid: Grid) -> np.ndarray:
-    """The order of the points by cell, then BEV distance, then input index: one sort of a packed key.
+def _cell_index(v: np.ndarray, low: float, size: float, cells: int) -> np.ndarray:
+    """floor((v - low) / size) clipped to [0, cells - 1], as int64; v (float64) is left untouched."""
+    q = np.subtract(v, low)
+    q /= size
+    np.floor(q, out=q)
+    np.clip(q, 0, cells - 1, out=q)
+    return q.astype(np.int64)
+
+
+def _sort_by_cell_then_distance(cell: np.ndarray, dist: np.ndarray, grid: Grid
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """The order of the points by cell, then BEV distance, then input index, and the cells in that
+    order: one sort of a packed key.
 
     The key packs cell | distance | index into 63 bits; the keys are distinct, so the low bits of the
-    sorted keys are the order. The distance is quantised to what bits are left (the grid's farthest
-    corner over 2**bits: 0.3 um for 120k points on the default grid, 9 um for 4M); points closer than
-    that in distance count as tied and keep their input order. A key that cannot give the distance 16
-    bits falls back to an exact lexsort.
+    sorted keys are the order and the high bits the cells. The distance is quantised to what bits are
+    left (the grid's farthest corner over 2**bits: 0.3 um for 120k points on the default grid, 9 um
+    for 4M); points closer than that in distance count as tied and keep their input order. A key that
+    cannot give the distance 16 bits falls back to an exact lexsort.
     """
     n = len(cell)
     cell_bits = max(grid.rows * grid.cols - 1, 1).bit_length()
     index_bits = max(n - 1, 1).bit_length()
     dist_bits = 63 - cell_bits - index_bits
     if dist_bits < 16:
-        return np.lexsort((dist, cell))
+        order = np.lexsort((dist, cell))
+        return order, cell[order]
     far = np.hypot(max(abs(grid.x_min), abs(grid.x_max)), max(abs(grid.y_min), abs(grid.y_max)))
     scale = (2**dist_bits - 1) / far
-    quantised = np.minimum(dist * scale, 2**dist_bits - 1).astype(np.int64)
-    key = (cell << (dist_bits + index_bits)) | (quantised << index_bits) | np.arange(n, dtype=np.int64)
-    return np.sort(key) & ((1 << index_bits) - 1)
+    key = np.minimum(dist * scale, 2**dist_bits - 1).astype(np.int64)
+    key <<= index_bits
+    key |= cell << (dist_bits + index_bits)
+    key |= np.arange(n, dtype=np.int64)
+    key.sort()
+    return key & ((1 << index_bits) - 1), key >> (dist_bits + index_bits)
+
+
+def _stable_argsort(values: np.ndarray) -> np.ndarray:
+    """argsort with equal values in index order. NumPy's stable sort is several times slower than
+    its default one, so it runs only when the values hold an exact tie."""
+    order = np.argsort(values)
+    ranked = values[order]
+    if np.any(ranked[1:] == ranked[:-1]):
+        return np.argsort(values, kind="stable")
+    return order
