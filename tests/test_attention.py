@@ -46,9 +46,10 @@ def test_set_attention_equals_a_naive_loop_over_the_window_order(shift, set_size
     coords, valid = torch.from_numpy(coords[perm]), torch.from_numpy(valid[perm])
     q, k, v = (torch.from_numpy(rng.normal(size=(t, d)).astype(np.float32)) for _ in range(3))
     slot, slot_token, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
-    got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads)
     want = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
-    assert torch.allclose(got[valid], want[valid], atol=1e-5)
+    for self_keys in (True, False):  # the keys are the queries' own tokens: the weight mask is redundant
+        got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads, self_keys)
+        assert torch.allclose(got[valid], want[valid], atol=1e-5)
 
 
 def test_every_valid_token_gets_its_own_slot_and_no_slot_is_padding_before_the_last_set():
@@ -75,5 +76,6 @@ def test_query_without_valid_keys_gets_zero():
     valid = torch.tensor([True, True])
     slot, slot_token, n_sets = window_slots(coords, valid, (10, 10), 10, 0, 4)
     q = torch.ones(2, 4)
-    out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, slot_token, n_sets, 4, 1)
+    out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, slot_token, n_sets, 4, 1,
+                        self_keys=False)
     assert torch.equal(out, torch.zeros(2, 4))

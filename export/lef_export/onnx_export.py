@@ -28,7 +28,7 @@ from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
 from onnxscript import optimizer
 
-OPSET = 18
+OPSET = 20
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
 # Bounds on lef_runtime.parity.output_differences(onnxruntime, torch) per frame, and why:
 TOLERANCES = {
@@ -139,7 +139,7 @@ def seal(path: str | Path) -> str:
 
 def export_model(model: LEF, path: str | Path, *, training: dict | None = None, parity_count: int = 3,
                  score_threshold: float = 0.3) -> Parity:
-    """Export `model` to `path` (opset 18), with metadata, checker and parity; raise ExportError on a miss."""
+    """Export `model` to `path` (opset OPSET) with metadata, checker and parity; ExportError on a miss."""
     model = model.eval()
     cfg = model.cfg
     metadata = ModelMetadata(grid=cfg.grid, fusion=cfg.fusion, score_threshold=score_threshold,

@@ -31,38 +31,42 @@ def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor
     """Sinusoidal absolute position of each token inside its window: (T, 2) -> (T, dim)."""
     inner = (coords + shift) % window
     table = sinusoid(torch.arange(window, device=coords.device), dim // 2, 2.0 * window)  # (window, dim / 2)
-    return torch.cat([table[inner[:, 0]], table[inner[:, 1]]], dim=1)
+    cells = torch.cat([table[:, None].expand(-1, window, -1), table[None].expand(window, -1, -1)], dim=2)
+    return cells.reshape(window * window, dim)[inner[:, 0] * window + inner[:, 1]]  # one gather
 
 
 def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Tensor, slot_token: Tensor,
-                  n_sets: int, set_size: int, heads: int) -> Tensor:
+                  n_sets: int, set_size: int, heads: int, self_keys: bool) -> Tensor:
     """Masked multi-head attention inside each set of slots.
 
     q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens sit in the same slots
     as the queries and attend only within their set, to valid keys. slot (T,) and slot_token
     (n_sets * G,) from `window_slots`. Returns (T, d); a valid query with no valid key gets 0, and the
     rows of invalid tokens (slot = the trash slot) are finite but meaningless: the caller masks them.
-    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast. The heads are
-    split once on the token set, head-major, so the gathers and transposes move T rows, not the padded
-    slots. Empty slots gather token T - 1 and are masked as keys; nothing reads their outputs.
+    self_keys: the first source's key_valid is the queries' own validity, so every valid query has a
+    valid key (itself) and masked keys get exactly 0 weight from the softmax alone.
+    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast. Each of q, k
+    and v is split into heads on the token set and gathered on its own, head-major, so the transposes
+    move T rows, not the padded slots, and nothing is concatenated or split again. Empty slots gather
+    token T - 1 and are masked as keys; nothing reads their outputs.
     """
     t, d = q.shape
     dh = d // heads
-    parts = [q] + [x for k, v, _ in keys for x in (k, v)]
-    split = torch.cat(parts, dim=1).reshape(t, len(parts) * heads, dh).transpose(0, 1)  # (n * h, T, dh)
-    sets = torch.index_select(split, 1, slot_token.clamp(max=t - 1))
-    sets = sets.reshape(len(parts), heads, n_sets, set_size, dh)
+    picks = slot_token.clamp(max=t - 1)
+
+    def sets(x: Tensor) -> Tensor:  # (T, d) -> (h, S, G, dh)
+        heads_first = x.reshape(t, heads, dh).transpose(0, 1)
+        return torch.index_select(heads_first, 1, picks).reshape(heads, n_sets, set_size, dh)
+
     masks = [torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size)
              for _, _, key_valid in keys]
-    if len(keys) == 1:
-        k_all, v_all, mask = sets[1], sets[2], masks[0]
-    else:  # (h, S, G * sources, dh)
-        k_all = torch.cat([sets[1 + 2 * i] for i in range(len(keys))], dim=2)
-        v_all = torch.cat([sets[2 + 2 * i] for i in range(len(keys))], dim=2)
-        mask = torch.cat(masks, dim=1)
-    mask = mask.to(q.dtype)[None, :, None, :]  # (1, S, 1, G * sources)
-    scores = sets[0] @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (h, S, G, G * sources)
-    attn = torch.softmax(scores, dim=-1) * mask
+    k_all = torch.cat([sets(k) for k, _, _ in keys], dim=2)  # (h, S, G * sources, dh)
+    v_all = torch.cat([sets(v) for _, v, _ in keys], dim=2)
+    mask = torch.cat(masks, dim=1).to(q.dtype)[None, :, None, :]  # (1, S, 1, G * sources)
+    scores = sets(q) @ k_all.transpose(-1, -2) / dh**0.5 + (mask - 1.0) * 1e4  # (h, S, G, G * sources)
+    attn = torch.softmax(scores, dim=-1)
+    if not self_keys:  # a query whose keys are all masked would otherwise spread its weight over them
+        attn = attn * mask
     out = (attn @ v_all).reshape(heads, n_sets * set_size, dh)
     return torch.index_select(out, 1, slot.clamp(max=n_sets * set_size - 1)).transpose(0, 1).reshape(t, d)
 
@@ -89,7 +93,9 @@ class WindowAttentionLayer(nn.Module):
         d = x.shape[1]
         pos = partition.position
         h = self.norm1(x)
-        q, k = self.qk(h + pos).split(d, dim=1)
+        hp = h + pos
+        w, b = self.qk.weight, self.qk.bias  # q and k from one parameter, computed apart: no split
+        q, k = nn.functional.linear(hp, w[:d], b[:d]), nn.functional.linear(hp, w[d:], b[d:])
         v = self.v(h)  # values carry no position
         sources = []
         if self.keys in ("self", "mix"):
@@ -98,7 +104,7 @@ class WindowAttentionLayer(nn.Module):
             mk, mv = self.memory_kv(memory).split(d, dim=1)
             sources.append((mk + pos, mv, memory_valid & valid))
         att = set_attention(q, sources, partition.slot, partition.slot_token, partition.n_sets,
-                            partition.set_size, self.heads)
-        x = x + mask_rows(self.proj(att), valid)
+                            partition.set_size, self.heads, self_keys=self.keys in ("self", "mix"))
+        x = x + self.proj(att)  # invalid rows: finite, zeroed by the mask below
         x = x + self.mlp(self.norm2(x))
         return mask_rows(x, valid)

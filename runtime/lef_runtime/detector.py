@@ -32,6 +32,7 @@ from .contract import (
 )
 from .errors import ContractVersionError, GraphSpecError, InputError, ModelLoadError, StateError
 from .geometry import relative_pose
+from .memory import keep_freed_memory
 from .postprocess import class_thresholds, postprocess
 from .voxelize import voxelize
 
@@ -319,6 +320,8 @@ class Detector:
     `postprocess.class_thresholds`); nms_iou turns on per-class rotated-BEV NMS. The history is reset
     after a gap above max_gap_s seconds, a translation above max_jump_m metres or a rotation above
     max_jump_deg degrees between consecutive frames.
+    Constructing one keeps the C heap's freed memory for reuse in this process (`memory.py`: glibc
+    only), so the frames' large temporaries do not page-fault again every frame.
     """
 
     def __init__(self, model: str | os.PathLike | Backend | None = None, *,
@@ -350,6 +353,7 @@ class Detector:
                                     frames_since_reset=0)
         self._state = self._empty
         self._next_reset_reason = "first frame"  # the reason given when no frame came before
+        keep_freed_memory()
 
     @property
     def state(self) -> DetectorState:
