@@ -193,15 +193,17 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
     assert result.returncode == 0, result.stderr[-2000:]
 
 
-def test_int8_keeps_the_tiny_products_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
-    """The pillar net's (5, C) product (with its 1e4 padding penalty) and the heads' output layers stay
+def test_int8_keeps_the_tiny_products_and_the_heads_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
+    """The pillar net's (5, C) product (with its 1e4 padding penalty) and the heads' layers stay
     float32 MatMul / Gemm; the wide products become dynamically quantized ones."""
     import onnx
-    from lef_runtime.bench import make_variants, small_products
+    from lef_runtime.bench import head_products, make_variants, small_products
 
     source = onnx.load(str(small_onnx))
     weights = {init.name: init for init in source.graph.initializer}
-    small = small_products(source)
+    heads = head_products(source)
+    assert len(heads) == 6  # two layers in each of the segmentation, heatmap and box heads
+    small = small_products(source) + heads
     penalty = [n.name for n in source.graph.node if n.name in small
                and any(i in weights and np.abs(onnx.numpy_helper.to_array(weights[i])).max() >= 1e4
                        for i in n.input[:2])]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -34,6 +36,20 @@ def test_step_outputs_have_contract_names_shapes_and_dtypes_and_are_deterministi
         assert tuple(a[name].shape) == shape, name
         assert a[name].numpy().dtype == dtype, name
         assert torch.equal(a[name], b[name]), name
+
+
+def test_step_with_the_regression_on_the_top_m_only_equals_the_dense_forward():
+    """The graph runs the box regression on the M selected tokens; the training forward runs it on
+    every token. Both give the same contract outputs, with boxes decoded (min_box_score 0: all kept)."""
+    cfg = small_config()
+    model = _model(cfg)
+    model.cfg = replace(cfg, min_box_score=0.0)
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(1), 3000))
+    with torch.no_grad():
+        dense, step = model(inputs), model.step(inputs)
+    assert bool(step[c.BOX_VALID].any())
+    for name in c.OUTPUT_NAMES:
+        assert torch.allclose(dense[name].double(), step[name].double(), atol=1e-5), name
 
 
 def test_garbage_in_padded_points_pillars_and_history_changes_no_output():

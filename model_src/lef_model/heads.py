@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
@@ -26,8 +28,9 @@ class Heads(nn.Module):
         self.heatmap = mlp_head(dim, classes, bias=-2.2)  # CenterNet's prior of ~0.1
         self.regression = mlp_head(dim, REG_DIM)
 
-    def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        return self.seg(x)[:, 0], self.heatmap(x), self.regression(x)
+    def forward(self, x: Tensor, regression: bool = True) -> tuple[Tensor, Tensor, Tensor | None]:
+        """regression=False leaves the box regression out (None): the graph runs it on the top-M only."""
+        return self.seg(x)[:, 0], self.heatmap(x), self.regression(x) if regression else None
 
 
 def decode_boxes(grid: Grid, coords: Tensor, reg: Tensor) -> Tensor:
@@ -49,9 +52,12 @@ def local_maxima(scores: Tensor, coords: Tensor, index: Tensor, shape: tuple[int
     return scores >= neighbour_scores.amax(dim=1)
 
 
-def top_boxes(grid: Grid, heat_logits: Tensor, reg: Tensor, coords: Tensor, valid: Tensor, index: Tensor,
-              min_score: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,)."""
+def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tensor], coords: Tensor,
+              valid: Tensor, index: Tensor, min_score: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,).
+
+    regress(tokens (M,)) -> the box regression (M, 8) of those tokens: the rows of a dense regression,
+    or the regression head run on the M tokens alone (the same rows, 56x fewer at the default sizes)."""
     m = grid.max_boxes
     classes = heat_logits.shape[1]
     scores = mask_rows(torch.sigmoid(heat_logits), valid)
@@ -60,7 +66,7 @@ def top_boxes(grid: Grid, heat_logits: Tensor, reg: Tensor, coords: Tensor, vali
     top, idx = torch.topk(flat, m)
     token = idx // classes
     keep = top > min_score
-    boxes = decode_boxes(grid, coords[token], reg[token])
+    boxes = decode_boxes(grid, coords[token], regress(token))
     labels = ((idx % classes) * keep.to(idx.dtype)).to(torch.int32)
     return mask_rows(boxes, keep), top * keep.to(top.dtype), labels, keep
 

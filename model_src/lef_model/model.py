@@ -61,8 +61,11 @@ class LEF(nn.Module):
         self.backbone = Backbone(cfg)
         self.heads = Heads(d, len(cfg.grid.class_names))
 
-    def forward(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
-        """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval)."""
+    def forward(self, inputs: dict[str, Tensor], dense: bool = True) -> dict[str, Tensor]:
+        """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval).
+
+        dense=False (the per-frame graph) runs the box regression on the top-M tokens only, and the
+        "regression" entry is None; every contract output is the same function."""
         cfg, g = self.cfg, self.cfg.grid
         num_points = inputs[c.NUM_POINTS].to(torch.int64)
         pillar_coords = inputs[c.PILLAR_COORDS].to(torch.int64).clamp(min=0)
@@ -91,8 +94,9 @@ class LEF(nn.Module):
         if cfg.fusion == "late_to_late":
             x = self.fusion(x, history, hist_index, dt, levels[0])
 
-        seg, heat, reg = self.heads(x)
-        boxes, scores, labels, box_valid = top_boxes(g, heat, reg, coords, valid, levels[0].index,
+        seg, heat, reg = self.heads(x, regression=dense)
+        regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regression(x[tokens]))
+        boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, levels[0].index,
                                                      cfg.min_box_score)
         feats, cells, keep = next_state(x, coords, valid, seg, g.history_size, cfg.foreground_threshold)
         return {
@@ -104,5 +108,5 @@ class LEF(nn.Module):
 
     def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
         """The per-frame graph: contract inputs -> contract outputs (DESIGN section 3)."""
-        out = self.forward(inputs)
+        out = self.forward(inputs, dense=False)
         return {name: out[name] for name in c.OUTPUT_NAMES}

@@ -356,6 +356,20 @@ def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
             if node.op_type in ("MatMul", "Gemm") and any(small(name) for name in node.input[:2])]
 
 
+def head_products(proto: Any) -> list[str]:
+    """Names of the MatMul / Gemm nodes of the segmentation, heatmap and box heads, found by the name
+    scope the PyTorch exporter records in each node's metadata (none in a file without it).
+
+    int8 leaves these in float32: quantizing them moved the box sizes and scores enough to cost 1.8
+    LEVEL_1 3D AP on cyclists (seeds 0-3, 40 frames); with them in float32 every class stays within
+    1.0, and they are a small share of the graph's products."""
+    def scope(node: Any) -> str:
+        return next((p.value for p in node.metadata_props if p.key == "pkg.torch.onnx.name_scopes"), "")
+
+    return [node.name for node in proto.graph.node
+            if node.op_type in ("MatMul", "Gemm") and "model.heads" in scope(node)]
+
+
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
     """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
     try:
@@ -381,16 +395,16 @@ def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     path = out / f"{stem}.int8.onnx"
-    small = small_products(source)
+    kept = sorted({*small_products(source), *head_products(source)})
     # quantize_dynamic first splits a Gemm into <name>_MatMul + <name>_Add: exclude both spellings
     quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8, per_channel=True,
-                     nodes_to_exclude=small + [f"{name}_MatMul" for name in small])
+                     nodes_to_exclude=kept + [f"{name}_MatMul" for name in kept])
     quantized = onnx.load(str(path))
     if not quantized.metadata_props:  # keep the contract metadata the runtime reads
         for prop in source.metadata_props:
             quantized.metadata_props.add(key=prop.key, value=prop.value)
         onnx.save(quantized, str(path))
-    variants["int8"] = {"path": str(path), "per_channel": True, "kept_fp32": small}
+    variants["int8"] = {"path": str(path), "per_channel": True, "kept_fp32": kept}
     recorded = {p.key: p.value for p in source.metadata_props}.get(c.CHECKSUM_KEY)
     for entry in variants.values():  # a converted copy records its own checksum
         if recorded and "path" in entry:

@@ -67,7 +67,8 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     for i in range(3, f):
         inside &= np.isfinite(columns[i])
     rows_in = np.flatnonzero(inside)  # input rows kept, in input order
-    nonfinite = int(np.count_nonzero(~np.isfinite(columns[:, ~inside]).all(axis=0)))  # among rows out
+    rows_out = np.flatnonzero(~inside)
+    nonfinite = int(np.count_nonzero(~np.isfinite(columns[:, rows_out]).all(axis=0)))
     x, y = x[rows_in].astype(np.float64), y[rows_in].astype(np.float64)
     # row = floor((y - y_min)/v), col = floor((x - x_min)/v); the clip only catches the float32
     # rounding of the bounds (a float32 x_min lies a hair below x_min) and a quotient that rounds up
@@ -83,23 +84,25 @@ def voxelize(points: np.ndarray, grid: Grid) -> Pillars:
     np.not_equal(cell_sorted[1:], cell_sorted[:-1], out=first_of_cell[1:])
     starts = np.flatnonzero(first_of_cell)
     counts = np.diff(np.r_[starts, len(cell_sorted)])
-    rank = np.arange(len(cell_sorted)) - np.repeat(starts, counts)  # rank inside the pillar
 
     first = order[starts]  # each pillar's nearest point
     pillar_order = _stable_argsort(dist[first])  # pillars by nearest point, then cell
     n_pillars = len(starts)
     kept_pillars = pillar_order[:p_cap]
-    slot_of_pillar = np.full(n_pillars, -1, dtype=np.int64)
-    slot_of_pillar[kept_pillars] = np.arange(len(kept_pillars))
-    slot = np.repeat(slot_of_pillar, counts)
-    keep = np.flatnonzero((slot >= 0) & (rank < s_cap))
+    # Sorted point i of a pillar starting at `start` is kept below start + min(count, S) (a pillar past
+    # the cap keeps none) and lands in slot * S + (i - start) of the padded points.
+    limit = starts.copy()
+    limit[kept_pillars] += np.minimum(counts[kept_pillars], s_cap)
+    offset = np.zeros(n_pillars, dtype=np.int64)
+    offset[kept_pillars] = starts[kept_pillars] - np.arange(len(kept_pillars)) * s_cap
+    keep = np.flatnonzero(np.arange(len(cell_sorted)) < np.repeat(limit, counts))
 
     # Rows move as one opaque 4F-byte item each: 1-D fancy indexing, several times faster than on
     # (n, F) float rows.
     row_item = np.dtype((np.void, 4 * f))
     source = np.ascontiguousarray(points[:, :f], dtype=np.float32).view(row_item)[:, 0]
     out_points = np.zeros(p_cap * s_cap, dtype=row_item)
-    out_points[slot[keep] * s_cap + rank[keep]] = source[rows_in[order[keep]]]
+    out_points[keep - np.repeat(offset, counts)[keep]] = source[rows_in[order[keep]]]
     out_points = out_points.view(np.float32).reshape(p_cap, s_cap, f)
     num_points = np.zeros(p_cap, dtype=np.int32)
     num_points[: len(kept_pillars)] = np.minimum(counts[kept_pillars], s_cap)
