@@ -285,6 +285,16 @@ def test_float16_and_float64_points_are_converted_and_reported(recorder, dtype):
     assert recorder.inputs[0]["points"].dtype == np.float32
 
 
+@pytest.mark.parametrize("scale", [1.0, 255.0])
+def test_the_callers_points_are_never_written(recorder, scale):
+    """Whether the intensity is rescaled (0..255) or not, step leaves the caller's array as it was."""
+    points = cloud(3)
+    points[:, 3] *= scale
+    before = points.copy()
+    Detector(recorder).step(points, pose_at(0), 0.0)
+    np.testing.assert_array_equal(points, before)
+
+
 def test_float32_points_are_not_reported_as_converted(recorder):
     """float32 points pass with dtype_converted None and no warnings."""
     found = Detector(recorder).step(cloud(3), pose_at(0), 0.0)

@@ -138,7 +138,8 @@ class DetectorState:
 class PreparedPoints:
     """A frame's points ready for `voxelize`, and what was done to them."""
 
-    points: np.ndarray  # (N, 4) float32 x, y, z, intensity (a copy, never the caller's array)
+    points: np.ndarray  # (N, 4) float32 x, y, z, intensity (a view of the caller's array when nothing
+    # changed: read only)
     dtype_converted: str | None  # the input dtype when it was float16 or float64
     columns_ignored: int  # columns beyond the fourth
     intensity_scale_applied: float | None  # the divisor applied to the intensity, or None
@@ -160,14 +161,16 @@ def prepare_points(points: np.ndarray, grid: Grid) -> PreparedPoints:
         raise InputError("points", "shape (N, >=4): x, y, z, intensity[, ignored columns]", f"{points.shape}")
     if points.dtype not in (np.float16, np.float32, np.float64):
         raise InputError("points dtype", "float32 (float16 and float64 are converted)", points.dtype.name)
-    xyzi = np.array(points[:, :4], dtype=np.float32)  # a copy: the caller's array is never touched
+    xyzi = points[:, :4]  # a view until it must change: the caller's array is never written
     intensity = xyzi[:, 3]
     finite = intensity[np.isfinite(intensity)]
     peak = float(finite.max()) if len(finite) else 0.0
     divisor = None
+    if points.dtype != np.float32 or peak > grid.intensity_scale * 1.001:
+        xyzi = np.array(xyzi, dtype=np.float32)
     if peak > grid.intensity_scale * 1.001:
         divisor = 255.0 if peak <= 255.5 else peak
-        xyzi[:, 3] = intensity / np.float32(divisor) * np.float32(grid.intensity_scale)
+        xyzi[:, 3] = xyzi[:, 3] / np.float32(divisor) * np.float32(grid.intensity_scale)
     converted = None if points.dtype == np.float32 else points.dtype.name
     return PreparedPoints(points=xyzi, dtype_converted=converted, columns_ignored=points.shape[1] - 4,
                           intensity_scale_applied=divisor, intensity_max=peak)
