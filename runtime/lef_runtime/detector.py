@@ -163,8 +163,10 @@ def prepare_points(points: np.ndarray, grid: Grid) -> PreparedPoints:
         raise InputError("points dtype", "float32 (float16 and float64 are converted)", points.dtype.name)
     xyzi = points[:, :4]  # a view until it must change: the caller's array is never written
     intensity = xyzi[:, 3]
-    finite = intensity[np.isfinite(intensity)]
-    peak = float(finite.max()) if len(finite) else 0.0
+    peak = float(intensity.max()) if len(intensity) else 0.0  # NaN or Inf if any is not finite
+    if not math.isfinite(peak):
+        finite = intensity[np.isfinite(intensity)]
+        peak = float(finite.max()) if len(finite) else 0.0
     divisor = None
     if points.dtype != np.float32 or peak > grid.intensity_scale * 1.001:
         xyzi = np.array(xyzi, dtype=np.float32)
