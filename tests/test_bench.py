@@ -134,6 +134,22 @@ def test_variants_report_size_latency_and_the_eval_command_or_a_reason(report):
         assert entry["eval_command"].startswith(f"lef eval --model {entry['path']}")
 
 
+def test_variant_ap_lines_give_each_class_and_its_change_against_fp32():
+    """With --variants-ap the table prints each variant's LEVEL_1 3D AP in points and its change
+    against fp32 (none for fp32 itself); a class without an AP prints a dash."""
+    from lef_runtime.bench import format_variants
+
+    def ap(vehicle, pedestrian):
+        return {"vehicle": {"LEVEL_1": {"ap_3d": vehicle}}, "pedestrian": {"LEVEL_1": {"ap_3d": pedestrian}}}
+
+    loop = {"latency_ms": {"graph": {"p50": 10.0}, "total": {"p50": 12.0}}}
+    report = {"dir": "d", "variants": {"fp32": {"file_mib": 3.0, "loop": loop, "ap": ap(0.25, 0.5)},
+                                       "int8": {"file_mib": 2.0, "loop": loop, "ap": ap(0.2, None)}}}
+    lines = format_variants(report)
+    assert "  fp32  vehicle 25.0, pedestrian 50.0" in lines
+    assert "  int8  vehicle 20.0 (-5.0), pedestrian -" in lines
+
+
 def test_format_bench_prints_machine_and_every_section(report):
     """The printed report names the machine and versions, and has the stacking, PyTorch and variant tables."""
     text = format_bench(report)

@@ -53,7 +53,9 @@ MATMUL_SIZE = 1024  # the reference matrix product: (n x n) @ (n x n) float32
 # ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
 FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
 INT8_MIN_ROWS = 16  # products whose constant weight has a shorter side stay float32 in the int8 variant
-AP_SEEDS = (0, 1)  # validation seeds `--variants-ap` evaluates on
+# `--variants-ap` scores every variant as the model card does: validation seeds 0-3, 40 frames each,
+# every box above the graph's 0.05 floor
+AP_SEEDS, AP_FRAMES, AP_SCORE_THRESHOLD = (0, 1, 2, 3), 40, 0.05
 REAL_TIME_MS = 100.0  # 10 Hz
 
 RawFrame = tuple[np.ndarray, np.ndarray | None, float]  # points, pose, timestamp
@@ -542,7 +544,8 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
         if "path" not in entry:
             continue
         entry["file_mib"] = os.path.getsize(entry["path"]) / 2**20
-        entry["eval_command"] = f"lef eval --model {entry['path']} --seeds 0-4"
+        entry["eval_command"] = (f"lef eval --model {entry['path']} --seeds {AP_SEEDS[0]}-{AP_SEEDS[-1]} "
+                                 f"--frames {AP_FRAMES} --score-threshold {AP_SCORE_THRESHOLD}")
         _progress(f"variant {name}: Detector loop")
         try:
             entry["loop"] = run_isolated(detector_loop, entry["path"], sequence, warmup,
@@ -555,7 +558,9 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
         for name, entry in made.items():
             if "loop" in entry:
                 _progress(f"variant {name}: evaluating on seeds {list(AP_SEEDS)}")
-                entry["ap"] = ap_summary(evaluate_model(entry["path"], AP_SEEDS, threads=threads)["results"])
+                report = evaluate_model(entry["path"], AP_SEEDS, AP_FRAMES, threads,
+                                        score_threshold=AP_SCORE_THRESHOLD)
+                entry["ap"] = ap_summary(report["results"])
     return {"dir": str(out), "variants": made}
 
 
@@ -564,10 +569,6 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
 
 def _ms(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f}"
-
-
-def _ap(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4f}"
 
 
 def _si(value: float) -> str:
@@ -682,13 +683,22 @@ def format_variants(v: dict) -> list[str]:
         lines.append(f"{name:<8}{e['file_mib']:>9.2f}{_ms(p['graph']['p50']):>10}{_ms(p['total']['p50']):>10}"
                      f"{ratio:>8}")
     if any("ap" in e for e in v["variants"].values()):
-        lines.append(f"3D AP LEVEL_1 on seeds {list(AP_SEEDS)}:")
+        lines.append(f"3D AP LEVEL_1 on seeds {list(AP_SEEDS)}, {AP_FRAMES} frames, boxes above "
+                     f"{AP_SCORE_THRESHOLD} (points; change against fp32):")
+        base_ap = v["variants"].get("fp32", {}).get("ap")
         for name, e in v["variants"].items():
             if "ap" in e:
-                cells = ", ".join(f"{cls} {_ap(lv['LEVEL_1']['ap_3d'])}" for cls, lv in e["ap"].items())
-                lines.append(f"  {name:<6}{cells}")
+                cells = []
+                for cls, lv in e["ap"].items():
+                    ap = lv["LEVEL_1"]["ap_3d"]
+                    ref = base_ap[cls]["LEVEL_1"]["ap_3d"] if base_ap and name != "fp32" else None
+                    text = "-" if ap is None else f"{100 * ap:.1f}"
+                    if ap is not None and ref is not None:
+                        text += f" ({100 * (ap - ref):+.1f})"
+                    cells.append(f"{cls} {text}")
+                lines.append(f"  {name:<6}" + ", ".join(cells))
     else:
-        lines.append("the change in 3D AP: run (or pass --variants-ap for seeds 0-1):")
+        lines.append("the change in 3D AP: run (or pass --variants-ap):")
         lines += [f"  {e['eval_command']}" for e in v["variants"].values() if "eval_command" in e]
     return lines
 

@@ -235,7 +235,8 @@ def _add_bench(p: argparse.ArgumentParser) -> None:
                    help="compare with early-to-early point stacking at 3, 6 and 9 frames of history (torch)")
     p.add_argument("--variants", action="store_true", help="time fp16 and int8 variants of the graph")
     p.add_argument("--variants-ap", action="store_true",
-                   help="also evaluate each variant's 3D AP on validation seeds 0-1 (implies --variants)")
+                   help="also evaluate each variant's 3D AP as the model card does: validation seeds "
+                        "0-3, 40 frames, boxes above 0.05 (implies --variants)")
     p.add_argument("--variants-dir", default=None,
                    help="where the variants are written (default: a new temporary folder, kept)")
     p.add_argument("--torch", action="store_true", help="compare with PyTorch eager on the same weights")
