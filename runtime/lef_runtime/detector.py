@@ -167,11 +167,10 @@ def prepare_points(points: np.ndarray, grid: Grid) -> PreparedPoints:
     if not math.isfinite(peak):
         finite = intensity[np.isfinite(intensity)]
         peak = float(finite.max()) if len(finite) else 0.0
-    divisor = None
-    if points.dtype != np.float32 or peak > grid.intensity_scale * 1.001:
+    divisor = (255.0 if peak <= 255.5 else peak) if peak > grid.intensity_scale * 1.001 else None
+    if points.dtype != np.float32 or divisor is not None:
         xyzi = np.array(xyzi, dtype=np.float32)
-    if peak > grid.intensity_scale * 1.001:
-        divisor = 255.0 if peak <= 255.5 else peak
+    if divisor is not None:
         xyzi[:, 3] = xyzi[:, 3] / np.float32(divisor) * np.float32(grid.intensity_scale)
     converted = None if points.dtype == np.float32 else points.dtype.name
     return PreparedPoints(points=xyzi, dtype_converted=converted, columns_ignored=points.shape[1] - 4,
