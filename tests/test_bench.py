@@ -50,20 +50,20 @@ def test_matmul_macs_counts_broadcast_batch_and_gemm_transposes():
 
 
 def test_graph_macs_sums_matmul_and_gemm_nodes_of_an_onnx_file(tmp_path):
-    """A two-node graph's count is the sum of its MatMul's and its transposed Gemm's M*K*N."""
+    """A two-node graph's count on given inputs is the sum of its MatMul's and its transposed Gemm's M*K*N."""
     from onnx import TensorProto, helper, save
 
-    nodes = [helper.make_node("MatMul", ["x", "w"], ["h"]),
-             helper.make_node("Gemm", ["x2", "v"], ["y"], transB=1)]
-    inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2, 3, 4]),
-              helper.make_tensor_value_info("x2", TensorProto.FLOAT, [8, 6])]
+    nodes = [helper.make_node("MatMul", ["x", "w"], ["h"], name="matmul"),
+             helper.make_node("Gemm", ["x2", "v"], ["y"], transB=1, name="gemm")]
+    inputs = [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["a", 3, 4]),
+              helper.make_tensor_value_info("x2", TensorProto.FLOAT, ["b", 6])]  # sizes known at run time
     outputs = [helper.make_tensor_value_info(name, TensorProto.FLOAT, None) for name in ("h", "y")]
     weights = [helper.make_tensor("w", TensorProto.FLOAT, [4, 6], np.zeros(24)),
                helper.make_tensor("v", TensorProto.FLOAT, [5, 6], np.zeros(30))]
     graph = helper.make_graph(nodes, "g", inputs, outputs, initializer=weights)
     path = tmp_path / "g.onnx"
     save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]), str(path))
-    macs = graph_macs(path)
+    macs = graph_macs(path, {"x": np.ones((2, 3, 4), np.float32), "x2": np.ones((8, 6), np.float32)})
     assert macs["nodes"] == 2 and macs["unresolved"] == []
     assert macs["macs"] == 2 * 3 * 4 * 6 + 8 * 6 * 5
 
@@ -203,7 +203,8 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
             "from lef_runtime.sim import SimConfig\n"
             "frames = standard_frames(2, config=SimConfig(beams=8, azimuth_steps=200))\n"
             f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,))\n"
-            f"assert loop['frames'] == 1 and graph_macs({str(small_onnx)!r})['macs'] > 0\n"
+            f"macs = graph_macs({str(small_onnx)!r}, loop['graph_inputs'])\n"
+            "assert loop['frames'] == 1 and macs['macs'] > 0 and not macs['unresolved']\n"
             "assert matmul_rate(1, size=64, repeats=1)['macs_per_s'] > 0 and sys.modules['torch'] is None\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]

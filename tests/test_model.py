@@ -82,6 +82,33 @@ def test_garbage_in_padded_points_pillars_and_history_changes_no_output():
         assert torch.equal(a[name], b[name]), name
 
 
+def test_the_token_set_holds_the_filled_pillars_and_history_cells_only_wherever_the_padding_sits():
+    """The graph runs on the n filled pillars, the h history-only cells and one sentinel, not on the P + K
+    capacity; empty pillar slots moved in between the filled ones change no output."""
+    cfg = small_config()
+    model = _model(cfg)
+    rng = np.random.default_rng(2)
+    first = frame_inputs(cfg, random_points(rng, 2000))
+    with torch.no_grad():
+        state = _state(model.step(first))
+    state[c.HISTORY_VALID][:30] = True
+    state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 3)], 1)  # distinct cells
+    packed = frame_inputs(cfg, random_points(rng, 80), state, dt=0.1)
+    n = int((packed[c.NUM_POINTS] > 0).sum())
+    assert 0 < n < cfg.grid.max_pillars // 2
+    spread = {k: v.clone() for k, v in packed.items()}
+    slots = torch.from_numpy(rng.permutation(cfg.grid.max_pillars))  # the filled pillars scattered
+    for name in (c.POINTS, c.NUM_POINTS, c.PILLAR_COORDS):
+        spread[name] = packed[name][torch.argsort(slots)]
+    with torch.no_grad():
+        out, step_packed, step_spread = model(packed), model.step(packed), model.step(spread)
+    history_only = int(out["token_valid"][n:].sum())
+    assert history_only > 0 and out["token_valid"].shape[0] == n + history_only + 1
+    assert bool(out["token_valid"][:-1].all()) and not bool(out["token_valid"][-1])
+    for name in c.OUTPUT_NAMES:
+        assert torch.allclose(step_packed[name].double(), step_spread[name].double(), atol=1e-5), name
+
+
 @pytest.mark.parametrize("fusion,attention", [("late_to_early", "self"), ("late_to_early", "cross"),
                                               ("late_to_early", "mix"), ("none", "self"),
                                               ("early_to_early", "self"), ("late_to_late", "self")])

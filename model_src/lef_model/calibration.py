@@ -6,7 +6,7 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
 
-from .sparse import cell_ids, index_map, mask_rows, select_cells, sinusoid, take, take_rows
+from .sparse import cell_ids, index_map, mask_rows, sinusoid, take, take_rows
 
 
 class TimeEncoding(nn.Module):
@@ -26,8 +26,9 @@ def inverse_calibrate(grid: Grid, pillar_coords: Tensor, pillar_valid: Tensor, h
 
     Every current cell centre p is mapped into the previous frame by `prev_from_cur` and takes the
     history token of the cell it lands in (nearest cell; nothing outside the grid): no forward
-    splatting, so two history tokens never compete for one cell. Returns, for T = P + K tokens
-    (the P current pillars first, then up to K cells that only the history covers):
+    splatting, so two history tokens never compete for one cell. Returns, for T = P + h + 1 tokens
+    (the P current pillars first, then the h <= K cells that only the history covers, the first K by
+    cell index, then one invalid sentinel; h is data-dependent in the graph):
       coords (T, 2), valid (T,), history index (T,) in [0, K] (K = no history at this token).
     """
     h, w = grid.rows, grid.cols
@@ -49,8 +50,8 @@ def inverse_calibrate(grid: Grid, pillar_coords: Tensor, pillar_valid: Tensor, h
 
     pillar_hist = take(hist_at_cell, cell_ids(pillar_coords, pillar_valid, w, n))  # (P,)
     history_only = (hist_at_cell[:n] < k) & (cur_map[:n] == p)  # (n,)
-    extra = select_cells(history_only.to(torch.float32), k)  # (K,) cells
-    extra_valid = history_only[extra]
+    extra = torch.cat([torch.nonzero(history_only)[:k, 0], torch.zeros(1, dtype=torch.int64, device=dev)])
+    extra_valid = torch.arange(extra.shape[0], device=dev) < extra.shape[0] - 1  # the last is the sentinel
     extra_hist = torch.where(extra_valid, take(hist_at_cell, extra), torch.full_like(extra, k))
     coords = torch.cat([pillar_coords, torch.stack([extra // w, extra % w], dim=1)])
     valid = torch.cat([pillar_valid, extra_valid])

@@ -63,8 +63,8 @@ def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tenso
     scores = mask_rows(torch.sigmoid(heat_logits), valid)
     peak = local_maxima(scores, coords, index, (grid.rows, grid.cols))
     flat = (scores * peak.to(scores.dtype)).reshape(-1)
-    top, idx = torch.topk(flat, m)
-    token = idx // classes
+    top, idx = torch.topk(torch.cat([flat, flat.new_zeros(m)]), m)  # zeros: fewer than M candidates
+    token = (idx // classes).clamp(max=coords.shape[0] - 1)
     keep = top > min_score
     boxes = decode_boxes(grid, coords[token], regress(token))
     labels = ((idx % classes) * keep.to(idx.dtype)).to(torch.int32)
@@ -75,6 +75,7 @@ def next_state(features: Tensor, coords: Tensor, valid: Tensor, seg_logits: Tens
                threshold: float) -> tuple[Tensor, Tensor, Tensor]:
     """The next history: the K most confident foreground tokens' late-stage features and cells."""
     fg = torch.where(valid, torch.sigmoid(seg_logits), torch.full_like(seg_logits, -1.0))
-    top, idx = torch.topk(fg, k)
+    top, idx = torch.topk(torch.cat([fg, fg.new_full((k,), -1.0)]), k)  # -1: fewer than K tokens
+    idx = idx.clamp(max=fg.shape[0] - 1)
     keep = top > threshold
     return mask_rows(features[idx], keep), mask_rows(coords[idx], keep).to(torch.int32), keep

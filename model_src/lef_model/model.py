@@ -68,7 +68,9 @@ class LEF(nn.Module):
         "regression" entry is None; every contract output is the same function."""
         cfg, g = self.cfg, self.cfg.grid
         num_points = inputs[c.NUM_POINTS].to(torch.int64)
-        pillar_coords = inputs[c.PILLAR_COORDS].to(torch.int64).clamp(min=0)
+        kept = torch.nonzero(num_points > 0)[:, 0]  # the graph runs on the n filled pillars alone
+        num_points = num_points[kept]
+        pillar_coords = inputs[c.PILLAR_COORDS][kept].to(torch.int64).clamp(min=0)
         pillar_coords = torch.minimum(pillar_coords, torch.tensor([g.rows - 1, g.cols - 1]))
         pillar_valid = num_points > 0
         history_valid = inputs[c.HISTORY_VALID].to(torch.bool)
@@ -81,11 +83,12 @@ class LEF(nn.Module):
                               torch.zeros_like(inputs[c.HISTORY_FEATURES]))  # (K, d), no NaN from padding
         dt = inputs[c.DT]
 
-        pillar_x = self.embed(self.pillars(inputs[c.POINTS], num_points, pillar_coords))  # (P, d)
+        pillar_x = self.embed(self.pillars(inputs[c.POINTS][kept], num_points, pillar_coords))  # (n, d)
         motion = inputs[c.PREV_FROM_CUR] if cfg.calibration else torch.eye(4, device=dt.device)  # ablation
         coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
                                                       history_valid, motion)
-        x = torch.cat([pillar_x, pillar_x.new_zeros(g.history_size, cfg.d_model)])  # (T, d)
+        extra = coords.shape[0] - pillar_x.shape[0]  # the history-only cells and the sentinel
+        x = torch.cat([pillar_x, pillar_x.new_zeros(extra, cfg.d_model)])  # (T, d)
         x = mask_rows(x, valid)
         levels = self.backbone.levels(coords, valid)
         if cfg.fusion == "late_to_early":

@@ -50,5 +50,5 @@ class PillarFeatureNet(nn.Module):
         # q's rows x, y, z, i, extras, then valid - 1: the product puts -1e4 on padding, so it loses
         # the max, with no separate pass over the (C, P, S) products.
         q = torch.cat([q, point_valid[None].to(q.dtype) - 1.0]).reshape(f + 1, p * s)
-        x = (per_point @ q).reshape(-1, p, s).amax(dim=2) - w[:, f - 2:f + 1] @ mean  # (C, P)
+        x = (per_point @ q).reshape(w.shape[0], p, s).amax(dim=2) - w[:, f - 2:f + 1] @ mean  # (C, P)
         return self.norm(x.T + b) * (num_points[:, None] > 0).to(x.dtype)

@@ -1,8 +1,9 @@
 """Export-clean operations on padded sparse token sets.
 
 A token set is (features (T, C), coords (T, 2) int64 row/col, valid (T,) bool) on a grid of
-(rows, cols) cells. Every function keeps fixed shapes; where a lookup finds nothing it returns the
-index T, which points at a zero row appended by `pad_rows`. Dense maps hold integer indices only.
+(rows, cols) cells. T may be data-dependent inside the graph (the model's sets hold only occupied cells
+and one invalid sentinel); where a lookup finds nothing it returns the index T, which points at a zero
+row appended by `pad_rows`. Dense maps hold integer indices only.
 """
 
 from __future__ import annotations
@@ -69,9 +70,11 @@ def select_cells(priority: Tensor, capacity: int) -> Tensor:
 
 def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int], capacity: int
                      ) -> tuple[Tensor, Tensor]:
-    """Coarse (stride x2) cells holding at least one valid token: coords (capacity, 2), valid.
+    """Coarse (stride x2) cells holding at least one valid token, at most `capacity` of them (those with
+    more valid children first), then one invalid sentinel token: coords (n + 1, 2), valid (n + 1,).
 
-    Cells with more valid children are kept first when they exceed the capacity.
+    The set is only as large as the occupied cells (a data-dependent size in the graph), and the
+    sentinel keeps it from ever being empty.
     """
     ch, cw = (fine_shape[0] + 1) // 2, (fine_shape[1] + 1) // 2
     n = ch * cw
@@ -79,13 +82,9 @@ def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int],
     counts = torch.zeros(n + 1, device=coords.device).scatter_add(0, coarse, valid.to(torch.float32))
     counts = counts[:n]
     idx = select_cells(counts, min(capacity, n))
-    keep = counts[idx] > 0
-    out = torch.stack([idx // cw, idx % cw], dim=1)
-    if capacity > n:  # a tiny grid: pad to the capacity with invalid slots
-        pad = capacity - n
-        out = torch.cat([out, out.new_zeros(pad, 2)])
-        keep = torch.cat([keep, keep.new_zeros(pad)])
-    return out, keep
+    idx = torch.cat([idx[torch.nonzero(counts[idx] > 0)[:, 0]], idx.new_zeros(1)])
+    keep = torch.arange(idx.shape[0], device=coords.device) < idx.shape[0] - 1
+    return torch.stack([idx // cw, idx % cw], dim=1), keep
 
 
 def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,
@@ -104,7 +103,7 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
     win_rows = (shape[0] + shift + window - 1) // window
     win_cols = (shape[1] + shift + window - 1) // window
     n_windows = win_rows * win_cols
-    n_sets = -(-t // set_size)
+    n_sets = (t + set_size - 1) // set_size  # operands >= 0: exports exactly (ONNX Div truncates)
     r, c = coords[:, 0] + shift, coords[:, 1] + shift
     win_row, win_col = r // window, c // window
     win_col = torch.where(win_row % 2 == 1, win_cols - 1 - win_col, win_col)  # the snake order
@@ -115,8 +114,7 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
     position = torch.empty_like(order).scatter(0, order, torch.arange(t, device=coords.device))
     slot = torch.where(valid, position, torch.full_like(position, trash))
     slot_token = torch.where(valid[order], order, torch.full_like(order, t))
-    if trash > t:
-        slot_token = torch.cat([slot_token, slot_token.new_full((trash - t,), t)])
+    slot_token = torch.cat([slot_token, slot_token.new_full((trash - t,), t)])  # the last set's empty slots
     return slot, slot_token, n_sets
 
 

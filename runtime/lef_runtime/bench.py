@@ -17,6 +17,7 @@ than by `lef_export.export_model`, whose parity frames are voxelized without the
 from __future__ import annotations
 
 import importlib.util
+import json
 import multiprocessing
 import os
 import platform
@@ -167,13 +168,29 @@ def lef_by_history(detector: Detector, frames: Sequence[RawFrame], histories: Se
              "latency_ms": _stages([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
 
 
+class _Recording:
+    """An OnnxBackend that keeps the graph inputs of its last step."""
+
+    def __init__(self, backend: OnnxBackend) -> None:
+        self.backend, self.metadata, self.path = backend, backend.metadata, backend.path
+        self.last: dict[str, np.ndarray] | None = None
+
+    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.last = inputs
+        return self.backend.step(inputs)
+
+
 def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, timed: int, threads: int,
                   histories: Sequence[int] = ()) -> dict:
     """The Detector loop over frames[:warmup + timed] (the first `warmup` untimed), then LEF at each
-    history length h: frame max(histories) stepped `timed` times from the state of the h frames before it."""
-    detector = Detector(model, threads=threads)
+    history length h: frame max(histories) stepped `timed` times from the state of the h frames before it.
+    "graph_inputs" holds the last timed frame's graph inputs (arrays, not JSON: `run_bench` counts their
+    multiply-adds and drops them)."""
+    recording = _Recording(OnnxBackend(model or BUNDLED_MODEL, threads=threads))
+    detector = Detector(recording)
     diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
     result = loop_stats(diagnostics[warmup:])
+    result["graph_inputs"] = recording.last
     result["warmup"] = warmup
     last = max(histories, default=0)
     result["by_history"] = lef_by_history(detector, frames[:last + 1], histories, timed) if histories else []
@@ -230,11 +247,6 @@ def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads:
             "pillars": pillars.num_pillars, "pillars_dropped": pillars.pillars_dropped}
 
 
-def _dims(shape: Any) -> list[int] | None:
-    dims = [d.dim_value if d.HasField("dim_value") else None for d in shape.dim]
-    return None if any(d is None or d < 0 for d in dims) else dims
-
-
 def matmul_macs(a: Sequence[int], b: Sequence[int], trans_a: bool = False, trans_b: bool = False) -> int:
     """Multiply-adds of A @ B: batch (broadcast) x M x K x N; 1-D operands as numpy treats them."""
     a, b = list(a), list(b)
@@ -248,32 +260,44 @@ def matmul_macs(a: Sequence[int], b: Sequence[int], trans_a: bool = False, trans
     return int(np.prod(batch, dtype=np.int64)) * a[-2] * a[-1] * b[-1]
 
 
-def graph_macs(model: str | os.PathLike) -> dict:
-    """Multiply-adds per frame of the MatMul and Gemm nodes, from onnx shape inference on the fixed-shape
-    graph: {"macs", "nodes", "unresolved" (nodes whose operand shapes stayed unknown), "method"}."""
+def graph_macs(model: str | os.PathLike, inputs: dict[str, np.ndarray]) -> dict:
+    """Multiply-adds of the MatMul and Gemm nodes on one frame's graph inputs. The graph's token sets
+    are as large as the frame's occupied cells, so the operand shapes are read where they are known:
+    from onnxruntime's profile of one run of the unoptimised graph (its nodes are the file's).
+    {"macs", "nodes", "unresolved" (nodes the profile did not show), "method"}."""
     try:
         import onnx
-        from onnx import shape_inference
     except ImportError:
         return {"skipped": "counting multiply-adds needs the onnx package (pip install 'lef-deploy[train]')"}
-    inferred = shape_inference.infer_shapes(onnx.load(str(model)), data_prop=True)
-    graph = inferred.graph
-    shapes = {v.name: _dims(v.type.tensor_type.shape)
-              for v in (*graph.value_info, *graph.input, *graph.output)}
-    shapes.update({i.name: list(i.dims) for i in graph.initializer})
-    total, nodes, unresolved = 0, 0, []
-    for node in graph.node:
-        if node.op_type not in ("MatMul", "Gemm"):
+    graph = onnx.load(str(model)).graph
+    weights = {w.name: list(w.dims) for w in graph.initializer}
+    nodes = [node for node in graph.node if node.op_type in ("MatMul", "Gemm")]
+    products = {node.name: node for node in nodes if node.name}  # the profile names nodes by name
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    options.log_severity_level = 3
+    with tempfile.TemporaryDirectory() as tmp:
+        options.enable_profiling = True
+        options.profile_file_prefix = str(Path(tmp) / "macs")
+        session = ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+        session.run(None, inputs)
+        events = json.loads(Path(session.end_profiling()).read_text())
+    kernels = [e for e in events if e.get("cat") == "Node" and e["name"].endswith("_kernel_time")]
+    shapes = {e["name"].removesuffix("_kernel_time"):  # each input is listed as {dtype: dims}
+              [next(iter(x.values())) for x in e["args"]["input_type_shape"]] for e in kernels}
+    total, unresolved = 0, [node.output[0] for node in nodes if not node.name]
+    for name, node in products.items():
+        if name not in shapes:
+            unresolved.append(name)
             continue
-        nodes += 1
-        a, b = shapes.get(node.input[0]), shapes.get(node.input[1])
-        if a is None or b is None:
-            unresolved.append(node.name or node.output[0])
-            continue
+        seen = iter(shapes[name])  # the profile leaves out some constant operands: those come from the file
+        complete = len(shapes[name]) == len(node.input)
+        a, b = [next(seen) if complete or x not in weights else weights[x] for x in node.input[:2]]
         attrs = {attr.name: attr.i for attr in node.attribute if attr.name in ("transA", "transB")}
         total += matmul_macs(a, b, bool(attrs.get("transA", 0)), bool(attrs.get("transB", 0)))
-    return {"macs": total, "nodes": nodes, "unresolved": unresolved,
-            "method": "onnx shape inference: sum of batch*M*K*N over MatMul/Gemm"}
+    return {"macs": total, "nodes": len(nodes), "unresolved": unresolved,
+            "method": "operand shapes from onnxruntime's profile of one frame: sum of batch*M*K*N over "
+                      "MatMul/Gemm"}
 
 
 def matmul_rate(threads: int, size: int = MATMUL_SIZE, repeats: int = 5) -> dict:
@@ -444,7 +468,8 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
                             isolate=isolate)
     report["detector"] = detector
     _progress("counting multiply-adds and timing the reference matrix product")
-    report["arithmetic"] = arithmetic(model_path, threads, detector["latency_ms"]["graph"]["p50"])
+    report["arithmetic"] = arithmetic(model_path, detector.pop("graph_inputs"), threads,
+                                      detector["latency_ms"]["graph"]["p50"])
     if real is not None:
         _progress(f"reading {real}")
         report["real"] = run_isolated(real_loop, model_path, str(real), frames, warmup, threads,
@@ -472,9 +497,9 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
     return report
 
 
-def arithmetic(model: str, threads: int, graph_p50_ms: float | None) -> dict:
-    """Multiply-adds per frame, the rate achieved at graph p50, and this machine's matmul rate."""
-    macs = graph_macs(model)
+def arithmetic(model: str, inputs: dict[str, np.ndarray], threads: int, graph_p50_ms: float | None) -> dict:
+    """Multiply-adds of one frame (`inputs`), the rate achieved at graph p50, this machine's matmul rate."""
+    macs = graph_macs(model, inputs)
     peak = matmul_rate(threads)
     result = {"graph": macs, "matmul": peak}
     if "macs" in macs and graph_p50_ms:
@@ -618,7 +643,7 @@ def format_bench(report: dict) -> str:
         lines.append(f"{'graph multiply-adds':<26}skipped: {g['skipped']}")
     else:
         unresolved = f", {len(g['unresolved'])} unresolved" if g["unresolved"] else ""
-        lines.append(f"{'graph multiply-adds':<26}{_si(g['macs'])}MAC/frame "
+        lines.append(f"{'graph multiply-adds':<26}{_si(g['macs'])}MAC/frame, the last timed one "
                      f"({g['nodes']} MatMul/Gemm{unresolved})")
     if "achieved_macs_per_s" in a:
         lines.append(f"{'achieved at graph p50':<26}{_si(a['achieved_macs_per_s'])}MAC/s "
