@@ -211,20 +211,19 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
 
 
 def test_int8_keeps_the_tiny_products_and_the_heads_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
-    """The pillar net's (5, C) product (with its 1e4 padding penalty) and the heads' layers stay
+    """The pillar net's per-point product (inner side: the 4 point features) and the heads' layers stay
     float32 MatMul / Gemm; the wide products become dynamically quantized ones."""
     import onnx
     from lef_runtime.bench import head_products, make_variants, small_products
 
     source = onnx.load(str(small_onnx))
-    weights = {init.name: init for init in source.graph.initializer}
+    weights = {init.name: list(init.dims) for init in source.graph.initializer}
     heads = head_products(source)
     assert len(heads) == 6  # two layers in each of the segmentation, heatmap and box heads
     small = small_products(source) + heads
-    penalty = [n.name for n in source.graph.node if n.name in small
-               and any(i in weights and np.abs(onnx.numpy_helper.to_array(weights[i])).max() >= 1e4
-                       for i in n.input[:2])]
-    assert len(penalty) == 1  # the pillar net's product is among them
+    per_point = [n.name for n in source.graph.node if n.name in small
+                 and any(weights.get(i, [0])[-1] == 4 for i in n.input[:2])]
+    assert len(per_point) == 1  # the pillar net's product is among them
     int8 = onnx.load(make_variants(small_onnx, tmp_path)["int8"]["path"])
     quantized = [n.name for n in int8.graph.node if n.op_type in ("MatMulInteger", "DynamicQuantizeMatMul")]
     floats = [n.name for n in int8.graph.node if n.op_type in ("MatMul", "Gemm")]

@@ -187,7 +187,8 @@ def _pillar_features_as_documented(net, points, num_points, coords):
 
 @pytest.mark.parametrize("fusion", ["late_to_early", "early_to_early"])
 def test_pillar_net_equals_its_feature_by_feature_definition(fusion):
-    """The factored pillar net (per-point product + per-pillar constant) is the documented linear layer."""
+    """The factored pillar net (per-point product + per-pillar constant) is the documented linear layer,
+    on the filled pillars it is given, whatever their padded slots hold (NaN here)."""
     from dataclasses import replace
 
     from lef_model.config import variant_config
@@ -203,9 +204,12 @@ def test_pillar_net_equals_its_feature_by_feature_definition(fusion):
     extra = rng.uniform(0, 0.3, (len(pts), len(grid.point_features) - pts.shape[1]))
     pts = np.c_[pts, extra].astype(np.float32)
     v = voxelize(pts, grid)
-    args = (torch.from_numpy(v.points), torch.from_numpy(v.num_points).long(),
-            torch.from_numpy(v.coords).long())
+    kept = np.flatnonzero(v.num_points > 0)
+    points = torch.from_numpy(v.points)
+    points[torch.arange(points.shape[1])[None, :] >= torch.from_numpy(v.num_points)[:, None]] = float("nan")
+    num, coords = torch.from_numpy(v.num_points[kept]).long(), torch.from_numpy(v.coords[kept]).long()
     with torch.no_grad():
-        got, want = net(*args), _pillar_features_as_documented(net, *args)
+        got = net(points, torch.from_numpy(kept), num, coords)
+        want = _pillar_features_as_documented(net, points[kept], num, coords)
     assert (v.num_points > 1).sum() > 10 and want.abs().max() > 0.5
     torch.testing.assert_close(got, want, atol=5e-5, rtol=1e-5)

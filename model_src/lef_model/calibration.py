@@ -6,7 +6,7 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
 
-from .sparse import cell_ids, index_map, mask_rows, sinusoid, take, take_rows
+from .sparse import cell_ids, index_map, mask_rows, pick, sinusoid, take, take_rows
 
 
 class TimeEncoding(nn.Module):
@@ -45,14 +45,14 @@ def inverse_calibrate(grid: Grid, pillar_coords: Tensor, pillar_valid: Tensor, h
     prev_col = torch.floor((prev_xy[:, 0] - grid.x_min) / grid.voxel_size).to(torch.int64)
     prev_row = torch.floor((prev_xy[:, 1] - grid.y_min) / grid.voxel_size).to(torch.int64)
     inside = (prev_row >= 0) & (prev_row < h) & (prev_col >= 0) & (prev_col < w)
-    prev_cell = torch.where(inside, prev_row * w + prev_col, torch.full_like(prev_row, n + 1))
+    prev_cell = pick(inside, prev_row * w + prev_col, n + 1)
     hist_at_cell = torch.cat([take(hist_map, prev_cell), torch.full((2,), k, dtype=torch.int64, device=dev)])
 
     pillar_hist = take(hist_at_cell, cell_ids(pillar_coords, pillar_valid, w, n))  # (P,)
     history_only = (hist_at_cell[:n] < k) & (cur_map[:n] == p)  # (n,)
     extra = torch.cat([torch.nonzero(history_only)[:k, 0], torch.zeros(1, dtype=torch.int64, device=dev)])
     extra_valid = torch.arange(extra.shape[0], device=dev) < extra.shape[0] - 1  # the last is the sentinel
-    extra_hist = torch.where(extra_valid, take(hist_at_cell, extra), torch.full_like(extra, k))
+    extra_hist = pick(extra_valid, take(hist_at_cell, extra), k)
     coords = torch.cat([pillar_coords, torch.stack([extra // w, extra % w], dim=1)])
     valid = torch.cat([pillar_valid, extra_valid])
     return coords, valid, torch.cat([pillar_hist, extra_hist])

@@ -83,7 +83,7 @@ class LEF(nn.Module):
                               torch.zeros_like(inputs[c.HISTORY_FEATURES]))  # (K, d), no NaN from padding
         dt = inputs[c.DT]
 
-        pillar_x = self.embed(self.pillars(inputs[c.POINTS][kept], num_points, pillar_coords))  # (n, d)
+        pillar_x = self.embed(self.pillars(inputs[c.POINTS], kept, num_points, pillar_coords))  # (n, d)
         motion = inputs[c.PREV_FROM_CUR] if cfg.calibration else torch.eye(4, device=dt.device)  # ablation
         coords, valid, hist_index = inverse_calibrate(g, pillar_coords, pillar_valid, history_coords,
                                                       history_valid, motion)

@@ -11,11 +11,12 @@ class PillarFeatureNet(nn.Module):
     """Per point: z, intensity (and any further channel, such as the time lag), offsets to the pillar's
     point mean (x, y, z) and to the pillar centre (x, y); a linear layer, the max over the pillar's valid
     points, then norm and ReLU on the pillar (normalising P pillars, not P x S points, is what keeps the
-    stage cheap on a CPU). Padded points and pillars give 0. Absolute x and y enter only through these
-    offsets and the pillar's cell, so the network is translation-equivariant in BEV: it trains on crops
-    of the grid.
+    stage cheap on a CPU). Only the listed pillars are read, and of each only its valid points. Absolute x
+    and y enter only through these offsets and the pillar's cell, so the network is translation-equivariant
+    in BEV: it trains on crops of the grid.
 
-    points (P, S, F), num_points (P,), coords (P, 2) -> (P, out_dim)
+    points (P, S, F) padded, pillars (n,) the rows to encode, each with at least one point, and their
+    num_points (n,) and coords (n, 2) -> (n, out_dim)
     """
 
     def __init__(self, grid: Grid, out_dim: int) -> None:
@@ -25,30 +26,35 @@ class PillarFeatureNet(nn.Module):
         self.linear = nn.Linear(in_dim, out_dim)
         self.norm = nn.Sequential(nn.LayerNorm(out_dim), nn.ReLU())
 
-    def forward(self, points: Tensor, num_points: Tensor, coords: Tensor) -> Tensor:
+    def forward(self, points: Tensor, pillars: Tensor, num_points: Tensor, coords: Tensor) -> Tensor:
         """The linear layer of the documented features, computed in an equal, cheaper form.
 
         With q the points relative to the pillar centre, every feature is linear in q and the pillar's
-        mean of q, so linear(features) = q @ A + (b - mean(q) @ B): one small matrix product per point
-        and a constant per pillar that is added after the max (max(a + c) = max(a) + c). The points are
-        handled feature-major, (F, P, S): the padding mask then broadcasts along the leading axis and the
-        max runs along the last, which onnxruntime does several times faster than the (P, S, F) layout.
+        mean of q, so linear(features) = q @ A + (b - mean(q) @ B): one small product per point and a
+        constant per pillar, added after the max (max(a + c) = max(a) + c). Each padded slot reads its
+        pillar's last valid point instead, by one gather of point rows: a repeated point leaves the max
+        unchanged, so no padding value (NaN included) is ever read and nothing is masked point by point
+        (onnxruntime's Where is slow). The products come out (C, S, n), so the max runs over the middle
+        axis, the fastest layout in onnxruntime; the mean is the sum over all slots (one product with a
+        row of ones) less the repeats.
         """
         g = self.grid
-        p, s, f = points.shape
-        point_valid = torch.arange(s, device=points.device)[None, :] < num_points[:, None]  # (P, S)
+        cap, s, f = points.shape
+        n = pillars.shape[0]
+        last = num_points.clamp(min=1, max=s) - 1  # (n,) the slot every padded slot repeats
+        slot = torch.minimum(torch.arange(s, device=points.device)[:, None], last[None, :])  # (S, n)
         centre = torch.stack([g.x_min + (coords[:, 1].to(points.dtype) + 0.5) * g.voxel_size,
-                              g.y_min + (coords[:, 0].to(points.dtype) + 0.5) * g.voxel_size])  # (2, P)
-        centre = torch.cat([centre, centre.new_zeros(f - 2, p)])  # (F, P): x, y only
-        q = torch.where(point_valid, points.permute(2, 0, 1) - centre[:, :, None], 0.0)  # (F, P, S), no NaN
-        count = num_points.clamp(min=1).to(q.dtype)  # (P,)
-        mean = q[:3].sum(dim=2) / count  # (3, P) mean offset from the centre
+                              g.y_min + (coords[:, 0].to(points.dtype) + 0.5) * g.voxel_size], dim=1)
+        centre = torch.cat([centre, centre.new_zeros(n, f - 2)], dim=1)  # (n, F): the pillar centre's x, y
+        rows = (pillars[None, :] * s + slot).reshape(-1)
+        q = torch.index_select(points.reshape(cap * s, f), 0, rows).reshape(s, n, f) - centre  # (S, n, F)
         w, b = self.linear.weight, self.linear.bias  # (C, F + 3): z, i, extras, x-mx, y-my, z-mz, x-cx, y-cy
-        per_point = torch.cat([(w[:, f - 2] + w[:, f + 1])[:, None], (w[:, f - 1] + w[:, f + 2])[:, None],
-                               (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2],
-                               torch.full_like(w[:, :1], 1e4)], dim=1)  # (C, F + 1)
-        # q's rows x, y, z, i, extras, then valid - 1: the product puts -1e4 on padding, so it loses
-        # the max, with no separate pass over the (C, P, S) products.
-        q = torch.cat([q, point_valid[None].to(q.dtype) - 1.0]).reshape(f + 1, p * s)
-        x = (per_point @ q).reshape(w.shape[0], p, s).amax(dim=2) - w[:, f - 2:f + 1] @ mean  # (C, P)
-        return self.norm(x.T + b) * (num_points[:, None] > 0).to(x.dtype)
+        a = torch.cat([(w[:, f - 2] + w[:, f + 1])[:, None], (w[:, f - 1] + w[:, f + 2])[:, None],
+                       (w[:, 0] + w[:, f])[:, None], w[:, 1:2] / g.intensity_scale, w[:, 2:f - 2]], dim=1)
+        x = (a @ q.reshape(s * n, f).T).reshape(w.shape[0], s, n).amax(dim=1)  # (C, n)
+        count = (last + 1).to(points.dtype)[:, None]
+        total = (q.new_ones(1, s) @ q.reshape(s, n * f)).reshape(n, f)  # (n, F) over all slots
+        repeated = torch.index_select(q.reshape(s * n, f), 0, last * n + torch.arange(n, device=q.device))
+        offset = (total[:, :3] - (s - count) * repeated[:, :3]) / count  # (n, 3) mean offset, valid points
+        x = x - w[:, f - 2:f + 1] @ offset.T  # (C, n), less the mean offset's part
+        return self.norm(x.T + b)

@@ -12,9 +12,15 @@ import torch
 from torch import Tensor
 
 
+def pick(cond: Tensor, a: Tensor, b: int | Tensor) -> Tensor:
+    """torch.where(cond, a, b) for integer a and b, as arithmetic: onnxruntime's Where costs ~3x a
+    multiply-add of the same size (exact for integers; not for floats, where NaN * 0 is NaN)."""
+    return b + (a - b) * cond.to(a.dtype)
+
+
 def cell_ids(coords: Tensor, valid: Tensor, cols: int, n_cells: int) -> Tensor:
     """(T,) flat cell index row * cols + col; invalid tokens get the trash cell n_cells."""
-    return torch.where(valid, coords[:, 0] * cols + coords[:, 1], torch.full_like(coords[:, 0], n_cells))
+    return pick(valid, coords[:, 0] * cols + coords[:, 1], n_cells)
 
 
 def index_map(ids: Tensor, n_cells: int) -> Tensor:
@@ -33,7 +39,7 @@ def lookup(index: Tensor, rows: Tensor, cols: Tensor, shape: tuple[int, int]) ->
     """Token index at integer cells (any shape); cells outside the grid find nothing."""
     h, w = shape
     inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
-    flat = torch.where(inside, rows * w + cols, torch.full_like(rows, h * w + 1))
+    flat = pick(inside, rows * w + cols, h * w + 1)
     return take(index, flat)
 
 
@@ -106,14 +112,14 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
     n_sets = (t + set_size - 1) // set_size  # operands >= 0: exports exactly (ONNX Div truncates)
     r, c = coords[:, 0] + shift, coords[:, 1] + shift
     win_row, win_col = r // window, c // window
-    win_col = torch.where(win_row % 2 == 1, win_cols - 1 - win_col, win_col)  # the snake order
-    win = torch.where(valid, win_row * win_cols + win_col, torch.full_like(r, n_windows))
+    win_col = pick(win_row % 2 == 1, win_cols - 1 - win_col, win_col)  # the snake order
+    win = pick(valid, win_row * win_cols + win_col, n_windows)
     key = win * (window * window) + (r % window) * window + c % window
     order = torch.argsort(key)  # valid tokens first (invalid ones sort last, into the trash window)
     trash = n_sets * set_size
     position = torch.empty_like(order).scatter(0, order, torch.arange(t, device=coords.device))
-    slot = torch.where(valid, position, torch.full_like(position, trash))
-    slot_token = torch.where(valid[order], order, torch.full_like(order, t))
+    slot = pick(valid, position, trash)
+    slot_token = pick(valid[order], order, t)
     slot_token = torch.cat([slot_token, slot_token.new_full((trash - t,), t)])  # the last set's empty slots
     return slot, slot_token, n_sets
 

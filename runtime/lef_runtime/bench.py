@@ -371,9 +371,9 @@ def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any
 def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
     """Names of the MatMul / Gemm nodes with a constant 2-D weight (either side) shorter than `min_rows`.
 
-    int8 leaves these in float32: they cost next to nothing (the pillar net's input product and the
-    heads' output layers), and the pillar net's (5, C) weight carries the 1e4 padding penalty, whose
-    int8 scale would round every other weight in it to 0."""
+    int8 leaves these in float32: they cost next to nothing (the pillar net's per-point product, whose
+    inner side is the 4 point features, and the heads' output layers), and quantizing so short a side
+    buys nothing but rounding."""
     shapes = {init.name: list(init.dims) for init in proto.graph.initializer}
     def small(name: str) -> bool:
         return len(shapes.get(name, [])) == 2 and min(shapes[name]) < min_rows
