@@ -47,6 +47,8 @@ def test_set_attention_equals_a_naive_loop_over_the_window_order(shift, set_size
     q, k, v = (torch.from_numpy(rng.normal(size=(t, d)).astype(np.float32)) for _ in range(3))
     slot, slot_token, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
     want = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
+    picks = slot_token.clamp(max=t - 1)
+    q, k, v = (x[picks] for x in (q, k, v))  # into their slots
     for self_keys in (True, False):  # the keys are the queries' own tokens: the weight mask is redundant
         got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads, self_keys)
         assert torch.allclose(got[valid], want[valid], atol=1e-5)
@@ -75,7 +77,7 @@ def test_query_without_valid_keys_gets_zero():
     coords = torch.tensor([[0, 0], [0, 1]])
     valid = torch.tensor([True, True])
     slot, slot_token, n_sets = window_slots(coords, valid, (10, 10), 10, 0, 4)
-    q = torch.ones(2, 4)
+    q = torch.ones(4, 4)  # one set of 4 slots
     out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, slot_token, n_sets, 4, 1,
                         self_keys=False)
     assert torch.equal(out, torch.zeros(2, 4))

@@ -18,13 +18,20 @@ class Partition:
     slot_token: Tensor  # (n_sets * set_size,) each slot's token; T where empty
     n_sets: int
     set_size: int
-    position: Tensor  # (T, d) sinusoidal in-window position
+    picks: Tensor  # (n_sets * set_size,) the token each slot reads (empty slots: the last token)
+    position: Tensor  # (n_sets * set_size, d) sinusoidal in-window position of each slot's token
+
+    def gather(self, x: Tensor) -> Tensor:
+        """Token rows (T, C) -> slot rows (n_sets * set_size, C)."""
+        return torch.index_select(x, 0, self.picks)
 
 
 def partition(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,
               set_size: int, dim: int) -> Partition:
     slot, slot_token, n_sets = window_slots(coords, valid, shape, window, shift, set_size)
-    return Partition(slot, slot_token, n_sets, set_size, window_position(coords, window, shift, dim))
+    picks = slot_token.clamp(max=coords.shape[0] - 1)
+    position = window_position(torch.index_select(coords, 0, picks), window, shift, dim)
+    return Partition(slot, slot_token, n_sets, set_size, picks, position)
 
 
 def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor:
@@ -39,24 +46,20 @@ def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Te
                   n_sets: int, set_size: int, heads: int, self_keys: bool) -> Tensor:
     """Masked multi-head attention inside each set of slots.
 
-    q (T, d); each key source is (k (T, d), v (T, d), key_valid (T,)): its tokens sit in the same slots
-    as the queries and attend only within their set, to valid keys. slot (T,) and slot_token
-    (n_sets * G,) from `window_slots`. Returns (T, d); a valid query with no valid key gets 0, and the
-    rows of invalid tokens (slot = the trash slot) are finite but meaningless: the caller masks them.
-    self_keys: the first source's key_valid is the queries' own validity, so every valid query has a
-    valid key (itself) and masked keys get exactly 0 weight from the softmax alone.
-    Tokens are gathered into slots (no scatter of features), which onnxruntime runs fast. Each of q, k
-    and v is split into heads on the token set and gathered on its own, head-major, so the transposes
-    move T rows, not the padded slots, and nothing is concatenated or split again. Empty slots gather
-    token T - 1 and are masked as keys; nothing reads their outputs.
+    q (n_sets * G, d) and each key source's k, v (n_sets * G, d) are slot rows (`Partition.gather`);
+    key_valid (T,) is per token. Slots attend only within their set, to valid keys. slot (T,) and
+    slot_token (n_sets * G,) from `window_slots`. Returns (T, d) per token; a valid query with no valid
+    key gets 0, and the rows of invalid tokens (slot = the trash slot) are finite but meaningless: the
+    caller masks them. self_keys: the first source's key_valid is the queries' own validity, so every
+    valid query has a valid key (itself) and masked keys get exactly 0 weight from the softmax alone.
+    Empty slots are masked as keys and nothing reads their outputs.
     """
-    t, d = q.shape
+    t = slot.shape[0]
+    d = q.shape[1]
     dh = d // heads
-    picks = slot_token.clamp(max=t - 1)
 
-    def sets(x: Tensor) -> Tensor:  # (T, d) -> (h, S, G, dh)
-        heads_first = x.reshape(t, heads, dh).transpose(0, 1)
-        return torch.index_select(heads_first, 1, picks).reshape(heads, n_sets, set_size, dh)
+    def sets(x: Tensor) -> Tensor:  # (S * G, d) -> (h, S, G, dh)
+        return x.reshape(n_sets * set_size, heads, dh).transpose(0, 1).reshape(heads, n_sets, set_size, dh)
 
     masks = [torch.cat([key_valid, key_valid.new_zeros(1)])[slot_token].reshape(n_sets, set_size)
              for _, _, key_valid in keys]
@@ -90,10 +93,11 @@ class WindowAttentionLayer(nn.Module):
 
     def forward(self, x: Tensor, valid: Tensor, partition: Partition, memory: Tensor | None = None,
                 memory_valid: Tensor | None = None) -> Tensor:
+        """The normed tokens are gathered into their slots once; q, k and v are projected there (the
+        slots are the tokens in window order, so the products cost the same) and split into heads."""
         d = x.shape[1]
-        pos = partition.position
-        h = self.norm1(x)
-        hp = h + pos
+        h = partition.gather(self.norm1(x))  # (S * G, d)
+        hp = h + partition.position
         w, b = self.qk.weight, self.qk.bias  # q and k from one parameter, computed apart: no split
         q, k = nn.functional.linear(hp, w[:d], b[:d]), nn.functional.linear(hp, w[d:], b[d:])
         v = self.v(h)  # values carry no position
@@ -101,8 +105,8 @@ class WindowAttentionLayer(nn.Module):
         if self.keys in ("self", "mix"):
             sources.append((k, v, valid))
         if self.memory_kv is not None:
-            mk, mv = self.memory_kv(memory).split(d, dim=1)
-            sources.append((mk + pos, mv, memory_valid & valid))
+            mk, mv = self.memory_kv(partition.gather(memory)).split(d, dim=1)
+            sources.append((mk + partition.position, mv, memory_valid & valid))
         att = set_attention(q, sources, partition.slot, partition.slot_token, partition.n_sets,
                             partition.set_size, self.heads, self_keys=self.keys in ("self", "mix"))
         x = x + self.proj(att)  # invalid rows: finite, zeroed by the mask below
