@@ -211,16 +211,18 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
 
 
 def test_int8_keeps_the_tiny_products_and_the_heads_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
-    """The pillar net's per-point product (inner side: the 4 point features) and the heads' layers stay
+    """The pillar net's per-point product (inner side: the 4 point features), the heads' layers and the
+    strided joins between scales stay
     float32 MatMul / Gemm; the wide products become dynamically quantized ones."""
     import onnx
-    from lef_runtime.bench import head_products, make_variants, small_products
+    from lef_runtime.bench import make_variants, scoped_products, small_products
 
     source = onnx.load(str(small_onnx))
     weights = {init.name: list(init.dims) for init in source.graph.initializer}
-    heads = head_products(source)
-    assert len(heads) == 6  # two layers in each of the segmentation, heatmap and box heads
-    small = small_products(source) + heads
+    assert len(scoped_products(source, ("model.heads",))) == 6  # two layers in each of the three heads
+    joins = scoped_products(source, ("model.backbone.down", "model.backbone.up"))
+    assert len(joins) >= 4  # each stride's downsampling join and its top-down fusion
+    small = small_products(source) + scoped_products(source)
     per_point = [n.name for n in source.graph.node if n.name in small
                  and any(weights.get(i, [0])[-1] == 4 for i in n.input[:2])]
     assert len(per_point) == 1  # the pillar net's product is among them

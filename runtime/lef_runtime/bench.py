@@ -54,6 +54,8 @@ MATMUL_SIZE = 1024  # the reference matrix product: (n x n) @ (n x n) float32
 # ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
 FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
 INT8_MIN_ROWS = 16  # products whose constant weight has a shorter side stay float32 in the int8 variant
+# and the products of these modules (the heads, the strided joins between scales), see scoped_products
+INT8_FP32_SCOPES = ("model.heads", "model.backbone.down", "model.backbone.up")
 # `--variants-ap` scores every variant as the model card does: validation seeds 0-3, 40 frames each,
 # every box above the graph's 0.05 floor
 AP_SEEDS, AP_FRAMES, AP_SCORE_THRESHOLD = (0, 1, 2, 3), 40, 0.05
@@ -382,18 +384,19 @@ def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
             if node.op_type in ("MatMul", "Gemm") and any(small(name) for name in node.input[:2])]
 
 
-def head_products(proto: Any) -> list[str]:
-    """Names of the MatMul / Gemm nodes of the segmentation, heatmap and box heads, found by the name
-    scope the PyTorch exporter records in each node's metadata (none in a file without it).
+def scoped_products(proto: Any, scopes: Sequence[str] = INT8_FP32_SCOPES) -> list[str]:
+    """Names of the MatMul / Gemm nodes inside any of the PyTorch module scopes `scopes`, found by the
+    name scope the exporter records in each node's metadata (none in a file without it).
 
-    int8 leaves these in float32: quantizing them moved the box sizes and scores enough to cost 1.8
-    LEVEL_1 3D AP on cyclists (seeds 0-3, 40 frames); with them in float32 every class stays within
-    1.0, and they are a small share of the graph's products."""
+    int8 leaves those of INT8_FP32_SCOPES in float32. Quantizing the heads moved the box sizes and
+    scores enough to cost 1.8 LEVEL_1 3D AP on cyclists; quantizing the strided down- and upsampling
+    joins cost 1.1 on vehicles (seeds 0-3, 40 frames each). With both in float32 every class stays
+    within 1.0 of float32."""
     def scope(node: Any) -> str:
         return next((p.value for p in node.metadata_props if p.key == "pkg.torch.onnx.name_scopes"), "")
 
     return [node.name for node in proto.graph.node
-            if node.op_type in ("MatMul", "Gemm") and "model.heads" in scope(node)]
+            if node.op_type in ("MatMul", "Gemm") and any(s in scope(node) for s in scopes)]
 
 
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
@@ -421,7 +424,7 @@ def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     path = out / f"{stem}.int8.onnx"
-    kept = sorted({*small_products(source), *head_products(source)})
+    kept = sorted({*small_products(source), *scoped_products(source)})
     # quantize_dynamic first splits a Gemm into <name>_MatMul + <name>_Add: exclude both spellings
     quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8, per_channel=True,
                      nodes_to_exclude=kept + [f"{name}_MatMul" for name in kept])
