@@ -210,10 +210,9 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
     assert result.returncode == 0, result.stderr[-2000:]
 
 
-def test_int8_keeps_the_tiny_products_and_the_heads_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
+def test_int8_keeps_the_tiny_products_heads_and_joins_in_float_and_quantizes_the_rest(small_onnx, tmp_path):
     """The pillar net's per-point product (inner side: the 4 point features), the heads' layers and the
-    strided joins between scales stay
-    float32 MatMul / Gemm; the wide products become dynamically quantized ones."""
+    strided joins between scales stay float32 MatMul / Gemm; the wide products become quantized ones."""
     import onnx
     from lef_runtime.bench import make_variants, scoped_products, small_products
 
