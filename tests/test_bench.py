@@ -97,6 +97,19 @@ def test_arithmetic_rate_is_graph_macs_over_graph_p50(report):
     assert a["matmul"]["macs_per_s"] > 0 and a["matmul"]["size"] == 1024
 
 
+def test_report_holds_figures_only_no_arrays(report):
+    """No section carries the graph inputs the multiply-add count used: the JSON stays a few kB."""
+    def arrays(value) -> int:
+        if isinstance(value, dict):
+            return sum(arrays(v) for v in value.values())
+        if isinstance(value, (list, tuple)):
+            return sum(arrays(v) for v in value)
+        return int(isinstance(value, np.ndarray))
+
+    assert arrays(report) == 0
+    assert "graph_inputs" not in json.dumps(report, default=str)
+
+
 def test_torch_section_ratio_is_torch_over_onnxruntime_graph_p50(report):
     """PyTorch eager ran the same loop; its graph p50 over onnxruntime's is the reported ratio."""
     t = report["torch"]
@@ -202,7 +215,7 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
             "from lef_runtime.bench import detector_loop, graph_macs, matmul_rate, standard_frames\n"
             "from lef_runtime.sim import SimConfig\n"
             "frames = standard_frames(2, config=SimConfig(beams=8, azimuth_steps=200))\n"
-            f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,))\n"
+            f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,), keep_inputs=True)\n"
             f"macs = graph_macs({str(small_onnx)!r}, loop['graph_inputs'])\n"
             "assert loop['frames'] == 1 and macs['macs'] > 0 and not macs['unresolved']\n"
             "assert matmul_rate(1, size=64, repeats=1)['macs_per_s'] > 0 and sys.modules['torch'] is None\n")

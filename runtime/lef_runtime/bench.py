@@ -183,16 +183,17 @@ class _Recording:
 
 
 def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, timed: int, threads: int,
-                  histories: Sequence[int] = ()) -> dict:
+                  histories: Sequence[int] = (), keep_inputs: bool = False) -> dict:
     """The Detector loop over frames[:warmup + timed] (the first `warmup` untimed), then LEF at each
     history length h: frame max(histories) stepped `timed` times from the state of the h frames before it.
-    "graph_inputs" holds the last timed frame's graph inputs (arrays, not JSON: `run_bench` counts their
-    multiply-adds and drops them)."""
+    keep_inputs: "graph_inputs" holds the last timed frame's graph inputs (arrays, not JSON: `run_bench`
+    counts their multiply-adds and drops them)."""
     recording = _Recording(OnnxBackend(model or BUNDLED_MODEL, threads=threads))
     detector = Detector(recording)
     diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
     result = loop_stats(diagnostics[warmup:])
-    result["graph_inputs"] = recording.last
+    if keep_inputs:
+        result["graph_inputs"] = recording.last
     result["warmup"] = warmup
     last = max(histories, default=0)
     result["by_history"] = lef_by_history(detector, frames[:last + 1], histories, timed) if histories else []
@@ -468,7 +469,7 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
     _progress(f"Detector loop: {warmup} warm-up + {frames} timed frames, then LEF after "
               f"{list(histories)} frames of history")
     detector = run_isolated(detector_loop, model_path, sequence, warmup, frames, threads, tuple(histories),
-                            isolate=isolate)
+                            True, isolate=isolate)
     report["detector"] = detector
     _progress("counting multiply-adds and timing the reference matrix product")
     report["arithmetic"] = arithmetic(model_path, detector.pop("graph_inputs"), threads,
