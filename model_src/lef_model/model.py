@@ -49,7 +49,8 @@ class FusionStage(nn.Module):
 
 
 class LEF(nn.Module):
-    """The per-frame detector. `step(inputs) -> outputs` keyed by the contract names (fixed shapes)."""
+    """The per-frame detector. `step(inputs) -> outputs` keyed by the contract names (fixed shapes outside;
+    inside, every token set holds only the occupied cells and one invalid sentinel)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
