@@ -6,7 +6,7 @@ import torch
 from lef_runtime.contract import Grid
 from torch import Tensor, nn
 
-from .sparse import cell_ids, index_map, mask_rows, pick, sinusoid, take, take_rows
+from .sparse import cell_ids, index_map, mask_rows, pick, sinusoid, take, take_rows, with_sentinel
 
 
 class TimeEncoding(nn.Module):
@@ -50,8 +50,7 @@ def inverse_calibrate(grid: Grid, pillar_coords: Tensor, pillar_valid: Tensor, h
 
     pillar_hist = take(hist_at_cell, cell_ids(pillar_coords, pillar_valid, w, n))  # (P,)
     history_only = (hist_at_cell[:n] < k) & (cur_map[:n] == p)  # (n,)
-    extra = torch.cat([torch.nonzero(history_only)[:k, 0], torch.zeros(1, dtype=torch.int64, device=dev)])
-    extra_valid = torch.arange(extra.shape[0], device=dev) < extra.shape[0] - 1  # the last is the sentinel
+    extra, extra_valid = with_sentinel(torch.nonzero(history_only)[:k, 0])
     extra_hist = pick(extra_valid, take(hist_at_cell, extra), k)
     coords = torch.cat([pillar_coords, torch.stack([extra // w, extra % w], dim=1)])
     valid = torch.cat([pillar_valid, extra_valid])

@@ -18,6 +18,13 @@ def pick(cond: Tensor, a: Tensor, b: int | Tensor) -> Tensor:
     return b + (a - b) * cond.to(a.dtype)
 
 
+def with_sentinel(cells: Tensor) -> tuple[Tensor, Tensor]:
+    """Flat cells (n,) -> the cells and one invalid sentinel (cell 0) after them, (n + 1,), with their
+    validity: every token set of the model ends so, which keeps it from ever being empty."""
+    out = torch.cat([cells, cells.new_zeros(1)])
+    return out, torch.arange(out.shape[0], device=cells.device) < cells.shape[0]
+
+
 def cell_ids(coords: Tensor, valid: Tensor, cols: int, n_cells: int) -> Tensor:
     """(T,) flat cell index row * cols + col; invalid tokens get the trash cell n_cells."""
     return pick(valid, coords[:, 0] * cols + coords[:, 1], n_cells)
@@ -88,8 +95,7 @@ def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int],
     counts = torch.zeros(n + 1, device=coords.device).scatter_add(0, coarse, valid.to(torch.float32))
     counts = counts[:n]
     idx = select_cells(counts, min(capacity, n))
-    idx = torch.cat([idx[torch.nonzero(counts[idx] > 0)[:, 0]], idx.new_zeros(1)])
-    keep = torch.arange(idx.shape[0], device=coords.device) < idx.shape[0] - 1
+    idx, keep = with_sentinel(idx[torch.nonzero(counts[idx] > 0)[:, 0]])
     return torch.stack([idx // cw, idx % cw], dim=1), keep
 
 
