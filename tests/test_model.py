@@ -109,6 +109,29 @@ def test_the_token_set_holds_the_filled_pillars_and_history_cells_only_wherever_
         assert torch.allclose(step_packed[name].double(), step_spread[name].double(), atol=1e-5), name
 
 
+def test_the_next_state_holds_observed_cells_only_not_the_cells_only_the_history_covers():
+    """History-only cells are fused for one frame and then left out of the next state: with every token
+    foreground (threshold 0), the next state is exactly the filled pillars' cells, none of the others."""
+    cfg = small_config()
+    model = _model(cfg)
+    model.cfg = replace(cfg, foreground_threshold=0.0)
+    rng = np.random.default_rng(3)
+    state = cfg.grid.empty_state()
+    state[c.HISTORY_VALID][:30] = True
+    state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 5)], 1)  # distinct cells
+    state[c.HISTORY_FEATURES][:30] = rng.normal(size=(30, cfg.d_model))
+    inputs = frame_inputs(cfg, random_points(rng, 40), state, dt=0.1)
+    n = int((inputs[c.NUM_POINTS] > 0).sum())
+    assert 0 < n < cfg.grid.history_size
+    with torch.no_grad():
+        out = model(inputs)
+    assert int(out["token_valid"][n:].sum()) > 0, "the test needs cells only the history covers"
+    keep = out[c.NEXT_HISTORY_VALID]
+    cells = {tuple(cell) for cell in out[c.NEXT_HISTORY_COORDS][keep].tolist()}
+    pillars = {tuple(cell) for cell in inputs[c.PILLAR_COORDS][inputs[c.NUM_POINTS] > 0].tolist()}
+    assert int(keep.sum()) == n and cells == pillars
+
+
 @pytest.mark.parametrize("fusion,attention", [("late_to_early", "self"), ("late_to_early", "cross"),
                                               ("late_to_early", "mix"), ("none", "self"),
                                               ("early_to_early", "self"), ("late_to_late", "self")])

@@ -73,7 +73,8 @@ def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tenso
 
 def next_state(features: Tensor, coords: Tensor, valid: Tensor, seg_logits: Tensor, k: int,
                threshold: float) -> tuple[Tensor, Tensor, Tensor]:
-    """The next history: the K most confident foreground tokens' late-stage features and cells."""
+    """The next history: the K most confident foreground tokens' late-stage features and cells, among
+    the tokens where `valid` (the model passes the observed ones)."""
     fg = torch.where(valid, torch.sigmoid(seg_logits), torch.full_like(seg_logits, -1.0))
     top, idx = torch.topk(torch.cat([fg, fg.new_full((k,), -1.0)]), k)  # -1: fewer than K tokens
     idx = idx.clamp(max=fg.shape[0] - 1)

@@ -102,7 +102,12 @@ class LEF(nn.Module):
         regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regression(x[tokens]))
         boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, levels[0].index,
                                                      cfg.min_box_score)
-        feats, cells, keep = next_state(x, coords, valid, seg, g.history_size, cfg.foreground_threshold)
+        # The next state is drawn from the tokens this frame observed (the filled pillars, the first n):
+        # a cell only the history covers is fused for one frame, then left out. Carried on, those cells
+        # kept their foreground score and filled the state with a trail of stale cells (about two thirds
+        # of K, most outside any object), older than the <= 2 earlier frames training unrolls.
+        observed = valid & (torch.arange(coords.shape[0], device=valid.device) < pillar_x.shape[0])
+        feats, cells, keep = next_state(x, coords, observed, seg, g.history_size, cfg.foreground_threshold)
         return {
             c.BOXES: boxes, c.SCORES: scores, c.LABELS: labels, c.BOX_VALID: box_valid,
             c.NEXT_HISTORY_FEATURES: feats, c.NEXT_HISTORY_COORDS: cells, c.NEXT_HISTORY_VALID: keep,
