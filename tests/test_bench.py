@@ -111,12 +111,13 @@ def test_report_holds_figures_only_no_arrays(report):
 
 
 def test_torch_section_ratio_is_torch_over_onnxruntime_graph_p50(report):
-    """PyTorch eager ran the same loop; its graph p50 over onnxruntime's is the reported ratio."""
+    """PyTorch eager and onnxruntime ran the same timed frames in turn; the ratio of their graph p50s is
+    the reported one."""
     t = report["torch"]
-    assert t["same_grid"] and t["loop"]["frames"] == 3
+    assert t["same_grid"] and t["frames"] == 3 and t["torch"].startswith("2.")
+    assert t["onnxruntime_graph_p50_ms"] > 0 and t["torch_graph_p50_ms"] > 0
     ratio = t["torch_graph_p50_ms"] / t["onnxruntime_graph_p50_ms"]
     assert t["torch_over_onnxruntime"] == pytest.approx(ratio)
-    assert t["onnxruntime_graph_p50_ms"] == report["detector"]["latency_ms"]["graph"]["p50"]
 
 
 @pytest.mark.slow

@@ -21,17 +21,23 @@ from lef_runtime.errors import LefError
 from lef_export.onnx_export import export_model
 
 
-def torch_loop(checkpoint: str, frames: Sequence[RawFrame], warmup: int, threads: int) -> dict:
-    """The Detector loop driving the PyTorch reference (eager, `threads` intra-op threads)."""
+def torch_loop(checkpoint: str, model: str, frames: Sequence[RawFrame], warmup: int, threads: int) -> dict:
+    """The Detector loop on the PyTorch reference (eager, `threads` intra-op threads) and on the ONNX file
+    `model`, the two stepped in turn on every frame (which goes first alternates), so that a change in
+    the host's speed reaches both alike: {"torch": loop stats, "onnxruntime": loop stats, ...}."""
     torch.set_num_threads(threads)
     torch.set_num_interop_threads(1)
     try:
-        model, _ = load_checkpoint(checkpoint)
+        reference, _ = load_checkpoint(checkpoint)
     except (RuntimeError, KeyError, TypeError) as error:  # weights or config of other model code
         raise LefError(f"checkpoint {checkpoint} does not load into this lef_model: {error}"[:500]) from error
-    detector = Detector(TorchBackend(model))
-    diagnostics = [detector.step(*frame).diagnostics for frame in frames]
-    return {**loop_stats(diagnostics[warmup:]), "torch": torch.__version__, "grid": model.cfg.grid.to_dict()}
+    detectors = {"torch": Detector(TorchBackend(reference)), "onnxruntime": Detector(model, threads=threads)}
+    diagnostics: dict[str, list] = {name: [] for name in detectors}
+    for i, frame in enumerate(frames):
+        for name in list(detectors)[:: 1 if i % 2 == 0 else -1]:
+            diagnostics[name].append(detectors[name].step(*frame).diagnostics)
+    return {**{name: loop_stats(d[warmup:]) for name, d in diagnostics.items()},
+            "torch_version": torch.__version__, "grid": reference.cfg.grid.to_dict()}
 
 
 # ---------------------------------------------------------------- arithmetic

@@ -486,12 +486,12 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
             try:
                 from lef_export.bench_torch import torch_loop  # the train extra
 
-                eager = run_isolated(torch_loop, str(checkpoint), sequence[:warmup + frames], warmup, threads,
-                                     isolate=isolate)
+                eager = run_isolated(torch_loop, str(checkpoint), model_path, sequence[:warmup + frames],
+                                     warmup, threads, isolate=isolate)
             except LefError as error:
                 report["torch"] = {"skipped": str(error)}
             else:
-                report["torch"] = torch_section(detector, eager, grid)
+                report["torch"] = torch_section(eager, grid)
     if stacking:
         report["stacking"] = stacking_section(model_path, grid, sequence, histories, frames, threads,
                                               checkpoint, isolate)
@@ -513,13 +513,14 @@ def arithmetic(model: str, inputs: dict[str, np.ndarray], threads: int, graph_p5
     return result
 
 
-def torch_section(onnx_loop: dict, torch_loop_result: dict, grid: c.Grid) -> dict:
-    """Graph p50 of onnxruntime and of PyTorch eager on the same frames, and their ratio."""
-    ort_p50 = onnx_loop["latency_ms"]["graph"]["p50"]
-    torch_p50 = torch_loop_result["latency_ms"]["graph"]["p50"]
+def torch_section(loops: dict, grid: c.Grid) -> dict:
+    """Graph p50 of PyTorch eager and of onnxruntime, stepped in turn on the same frames, and their ratio."""
+    ort_p50 = loops["onnxruntime"]["latency_ms"]["graph"]["p50"]
+    torch_p50 = loops["torch"]["latency_ms"]["graph"]["p50"]
     return {"onnxruntime_graph_p50_ms": ort_p50, "torch_graph_p50_ms": torch_p50,
-            "torch_over_onnxruntime": torch_p50 / ort_p50,
-            "same_grid": torch_loop_result.pop("grid") == grid.to_dict(), "loop": torch_loop_result}
+            "torch_over_onnxruntime": torch_p50 / ort_p50, "torch": loops["torch_version"],
+            "same_grid": loops["grid"] == grid.to_dict(), "frames": loops["torch"]["frames"],
+            "peak_rss_mib": loops["peak_rss_mib"]}
 
 
 def stacked_pillars(frames: Sequence[RawFrame], grid: c.Grid) -> int:
@@ -668,8 +669,9 @@ def format_bench(report: dict) -> str:
             lines.append(f"PyTorch: skipped: {t['skipped']}")
         else:
             note = "" if t["same_grid"] else " (WARNING: the checkpoint's grid differs from the model's)"
-            lines.append(f"graph p50: onnxruntime {_ms(t['onnxruntime_graph_p50_ms'])} ms, PyTorch eager "
-                         f"{t['loop']['torch']} {_ms(t['torch_graph_p50_ms'])} ms: ratio torch/onnxruntime "
+            lines.append(f"graph p50, the two stepped in turn on {t['frames']} frames: onnxruntime "
+                         f"{_ms(t['onnxruntime_graph_p50_ms'])} ms, PyTorch eager {t['torch']} "
+                         f"{_ms(t['torch_graph_p50_ms'])} ms: ratio torch/onnxruntime "
                          f"{t['torch_over_onnxruntime']:.2f}{note}")
     if "stacking" in report:
         lines += ["", *format_stacking(report)]
