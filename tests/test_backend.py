@@ -48,6 +48,17 @@ def test_session_uses_the_requested_threads_and_full_optimisation(model_path):
     assert three.session.get_session_options().intra_op_num_threads == 3
 
 
+def test_idle_threads_sleep_unless_spin_is_asked_for_and_the_outputs_do_not_change(model_path):
+    """spin sets onnxruntime's allow_spinning (default off); both sessions give bitwise the same outputs."""
+    key = "session.intra_op.allow_spinning"
+    sleeping, spinning = OnnxBackend(model_path), OnnxBackend(model_path, spin=True)
+    assert sleeping.session.get_session_options().get_session_config_entry(key) == "0"
+    assert spinning.session.get_session_options().get_session_config_entry(key) == "1"
+    inputs = frame_inputs(3)
+    for name, value in sleeping.step(inputs).items():
+        np.testing.assert_array_equal(spinning.step(inputs)[name], value, err_msg=name)
+
+
 def test_step_returns_every_contract_output_computed_by_the_graph(backend):
     """step() returns the outputs by contract name, equal to the tiny graph's known function."""
     inputs = frame_inputs()

@@ -147,7 +147,7 @@ def test_detect_on_a_kitti_folder_records_a_failed_frame_as_an_error_and_goes_on
     output, lines, pictures = tmp_path / "out.mcap", tmp_path / "out.jsonl", tmp_path / "png"
     code, summary = run_json(capsys, ["detect", str(folder), "-o", str(output), "--jsonl", str(lines),
                                       "--png-dir", str(pictures), "--sensor-height", "0",
-                                      "--model", str(small_onnx)])
+                                      "--model", str(small_onnx), "--spin"])
     assert code == 3 and not summary["complete"]
     assert summary["format"] == "kitti-bin" and summary["extrinsic_source"] == "sensor_height"
     assert summary["frames_read"] == 3 and summary["frames_with_errors"] == 1

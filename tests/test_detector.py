@@ -365,11 +365,13 @@ def test_no_model_loads_the_bundled_file_or_says_it_is_missing(model_path, tmp_p
 
 
 def test_model_argument_must_be_a_path_or_a_backend(recorder):
-    """An object without step()/metadata, or threads given with a backend object, raises InputError."""
+    """An object without step()/metadata, or threads or spin with a backend object, raises InputError."""
     with pytest.raises(InputError, match="model: expected a path, None, or a backend"):
         Detector(object())
-    with pytest.raises(InputError, match="providers/threads"):
+    with pytest.raises(InputError, match="providers/threads/spin"):
         Detector(recorder, threads=2)
+    with pytest.raises(InputError, match="spin=True"):
+        Detector(recorder, spin=True)
 
 
 def test_a_custom_backend_of_another_contract_version_is_refused(recorder):

@@ -111,13 +111,16 @@ class OnnxBackend:
     """One onnxruntime InferenceSession of a contract model file.
 
     threads: intra-op threads (default 2; inter-op is 1); providers: onnxruntime execution providers
-    (default CPU). Graph optimisation is ORT_ENABLE_ALL. Opening refuses a missing or unreadable
-    file, another contract version, incomplete metadata, and a graph whose inputs or outputs differ
-    from `metadata.grid`'s specs.
+    (default CPU). spin: idle intra-op threads spin-wait for the next parallel section
+    (onnxruntime's session.intra_op.allow_spinning) instead of sleeping. Off by default: on a quiet
+    2-core host spinning makes a step about 1.1x faster, but with other work on the CPU it makes it
+    about 1.5x slower (experiments/loaded_host.py). Graph optimisation is ORT_ENABLE_ALL. Opening
+    refuses a missing or unreadable file, another contract version, incomplete metadata, and a graph
+    whose inputs or outputs differ from `metadata.grid`'s specs.
     """
 
     def __init__(self, path: str | Path, *, providers: Sequence[str] | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, spin: bool = False) -> None:
         self.path = Path(path)
         name = str(self.path)
         if not self.path.is_file():
@@ -127,6 +130,7 @@ class OnnxBackend:
         options = ort.SessionOptions()
         options.intra_op_num_threads = 2 if threads is None else threads
         options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
         data = self.path.read_bytes()

@@ -108,7 +108,7 @@ def machine_info(threads: int) -> dict:
     return {"platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(), "cpus_usable": usable,
             "load_average_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
             "python": platform.python_version(), "numpy": np.__version__, "onnxruntime": ort.__version__,
-            "threads": threads}
+            "threads": threads, "idle_threads": "sleep"}  # OnnxBackend's default, spin=False
 
 
 def standard_frames(count: int, seed: int = BENCH_SEED, config: SimConfig | None = None) -> list[RawFrame]:
@@ -625,7 +625,7 @@ def format_bench(report: dict) -> str:
         f"lef bench: {report['model']}",
         f"machine: {m['platform']}, {m['cpu']}, {m['cpu_count']} CPUs ({m['cpus_usable']} usable), "
         f"load {load} at start; Python {m['python']}, numpy {m['numpy']}, onnxruntime {m['onnxruntime']}, "
-        f"{m['threads']} threads",
+        f"{m['threads']} threads ({m['idle_threads']} when idle)",
         f"frames: simulated validation sequence {seq['seed']} ({seq['beams']} beams, "
         f"{d['points_per_frame']:,.0f} points/frame), {d['frames']} timed after {d['warmup']} warm-up, "
         f"state fed back",

@@ -159,6 +159,8 @@ def _add_detect(p: argparse.ArgumentParser) -> None:
                    help="detection score threshold (default: the model's)")
     p.add_argument("--nms-iou", type=float, default=None, help="per-class rotated-BEV NMS at this IoU "
                    "(default: off)")
+    p.add_argument("--spin", action="store_true", help="let onnxruntime's idle threads spin-wait instead of "
+                   "sleeping: faster on a CPU with nothing else to do, slower when other work shares it")
     _add_model(p, "print the summary")
 
 
@@ -169,7 +171,7 @@ def _run_detect(args: argparse.Namespace) -> int:
                          points_topic=args.points_topic, pose_topic=args.pose_topic, extrinsic=args.extrinsic,
                          sensor_height=args.sensor_height, pose_file=args.pose_file,
                          score_threshold=args.score_threshold, nms_iou=args.nms_iou, model=args.model,
-                         threads=args.threads)
+                         threads=args.threads, spin=args.spin)
     if args.json:
         _print_json(summary)
     else:

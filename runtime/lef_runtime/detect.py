@@ -114,7 +114,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
                extrinsic: str | np.ndarray | None = None, sensor_height: float | None = None,
                pose_file: str | os.PathLike | None = None, score_threshold: float | None = None,
                nms_iou: float | None = None, model: str | os.PathLike | None = None,
-               threads: int = 2) -> dict:
+               threads: int = 2, spin: bool = False) -> dict:
     """Detect in every frame of a recording (anything `open_recording` reads) and write the outputs.
 
     extrinsic: a 4x4 sensor-to-vehicle matrix, or the text `parse_extrinsic` reads. Returns the summary,
@@ -126,7 +126,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
     jsonl_path = None if jsonl is None else Path(jsonl)
     pictures = None if png_dir is None else Path(png_dir)
     given = parse_extrinsic(extrinsic) if isinstance(extrinsic, str) else extrinsic
-    detector = Detector(model, threads=threads, score_threshold=score_threshold, nms_iou=nms_iou)
+    detector = Detector(model, threads=threads, spin=spin, score_threshold=score_threshold, nms_iou=nms_iou)
     recording = open_recording(input_path, points_topic=points_topic, pose_topic=pose_topic,
                                extrinsic=given, sensor_height=sensor_height, pose_file=pose_file)
     _check_paths(input_path, output, jsonl_path, pictures)

@@ -290,23 +290,23 @@ def frame_alignment(prev_pose: np.ndarray | None, prev_t: float, pose: np.ndarra
 
 
 def open_backend(model: str | os.PathLike | Backend | None, providers: list[str] | None = None,
-                 threads: int | None = None) -> Backend:
+                 threads: int | None = None, spin: bool | None = None) -> Backend:
     """A path -> OnnxBackend; a backend object (step() + ModelMetadata metadata) -> itself; None -> the
-    bundled model (`BUNDLED_MODEL`). providers and threads configure OnnxBackend only."""
+    bundled model (`BUNDLED_MODEL`). providers, threads and spin configure OnnxBackend only."""
     if model is None:
         if not BUNDLED_MODEL.is_file():
             raise ModelLoadError(str(BUNDLED_MODEL), "the bundled model is missing from this installation; "
                                  "pass model=PATH to a LEF .onnx file")
         model = BUNDLED_MODEL
     if isinstance(model, (str, os.PathLike)):
-        return OnnxBackend(model, providers=providers, threads=threads)
+        return OnnxBackend(model, providers=providers, threads=threads, spin=bool(spin))
     if not callable(getattr(model, "step", None)) or not isinstance(getattr(model, "metadata", None),
                                                                     ModelMetadata):
         raise InputError("model", "a path, None, or a backend with step() and a ModelMetadata metadata",
                          type(model).__name__)
-    if providers is not None or threads is not None:
-        raise InputError("providers/threads", "None when model is a backend object (they configure "
-                         "OnnxBackend)", f"providers={providers!r}, threads={threads!r}")
+    if providers is not None or threads is not None or spin is not None:
+        raise InputError("providers/threads/spin", "None when model is a backend object (they configure "
+                         "OnnxBackend)", f"providers={providers!r}, threads={threads!r}, spin={spin!r}")
     return model
 
 
@@ -320,21 +320,22 @@ class Detector:
     """The LEF runtime loop over one model.
 
     model: a path to a .onnx file, a backend object (as the PyTorch reference), or None for the
-    bundled model. score_threshold / class_score_thresholds override the model's defaults (see
-    `postprocess.class_thresholds`); nms_iou turns on per-class rotated-BEV NMS. The history is reset
-    after a gap above max_gap_s seconds, a translation above max_jump_m metres or a rotation above
-    max_jump_deg degrees between consecutive frames.
+    bundled model; providers, threads and spin configure its `OnnxBackend`. score_threshold /
+    class_score_thresholds override the model's defaults (see `postprocess.class_thresholds`); nms_iou
+    turns on per-class rotated-BEV NMS. The history is reset after a gap above max_gap_s seconds, a
+    translation above max_jump_m metres or a rotation above max_jump_deg degrees between consecutive
+    frames.
     Constructing one keeps the C heap's freed memory for reuse in this process (`memory.py`: glibc
     only), so the frames' large temporaries do not page-fault again every frame.
     """
 
     def __init__(self, model: str | os.PathLike | Backend | None = None, *,
-                 providers: list[str] | None = None, threads: int | None = None,
+                 providers: list[str] | None = None, threads: int | None = None, spin: bool | None = None,
                  score_threshold: float | None = None,
                  class_score_thresholds: dict[str, float] | list[float] | None = None,
                  nms_iou: float | None = None, max_gap_s: float = 0.5, max_jump_m: float = 5.0,
                  max_jump_deg: float = 30.0) -> None:
-        self.backend = open_backend(model, providers, threads)
+        self.backend = open_backend(model, providers, threads, spin)
         self.metadata = self.backend.metadata
         self.grid = self.metadata.grid
         source = str(getattr(self.backend, "path", type(self.backend).__name__))
