@@ -1,7 +1,8 @@
 """Where onnxruntime and PyTorch eager spend a frame, kernel class by kernel class:
 python experiments/kernels.py [--model MODEL.onnx] [--checkpoint lef.pt] [--frames 8] [--threads 2]
 
-Both run the same weights on the same inputs: the graph inputs of the standard bench sequence's frames
+Both run the same weights on the same inputs (onnxruntime with OnnxBackend's session options,
+`lef_runtime.backend.session_options`): the graph inputs of the standard bench sequence's frames
 (`lef_runtime.bench.standard_frames`), recorded from a Detector loop on the ONNX file. Each profiler
 reports its own kernels' time (onnxruntime: node kernel time; PyTorch: self CPU time of each aten op),
 grouped into classes. Profilers inflate small operators, so the two whole-frame times and the
@@ -22,7 +23,7 @@ import onnxruntime as ort
 import torch
 from lef_model.backend import TorchBackend
 from lef_model.checkpoint import load_checkpoint
-from lef_runtime.backend import OnnxBackend
+from lef_runtime.backend import OnnxBackend, session_options
 from lef_runtime.bench import standard_frames
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from torch.profiler import ProfilerActivity, profile
@@ -70,11 +71,11 @@ def classify(times: Counter, column: int) -> Counter:
     return out
 
 
-def ort_profile(session_options: ort.SessionOptions, model: str, frames: list) -> Counter:
+def ort_profile(options: ort.SessionOptions, model: str, frames: list) -> Counter:
     with tempfile.TemporaryDirectory() as folder:
-        session_options.enable_profiling = True
-        session_options.profile_file_prefix = os.path.join(folder, "ort")
-        session = ort.InferenceSession(model, session_options, providers=["CPUExecutionProvider"])
+        options.enable_profiling = True
+        options.profile_file_prefix = os.path.join(folder, "ort")
+        session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
         for inputs in frames:
             session.run(None, inputs)
         with open(session.end_profiling()) as f:
@@ -91,16 +92,6 @@ def torch_profile(backend: TorchBackend, frames: list) -> Counter:
         for inputs in frames:
             backend.step(inputs)
     return Counter({e.key: e.self_cpu_time_total / 1e3 / len(frames) for e in prof.key_averages()})
-
-
-def session_options(threads: int) -> ort.SessionOptions:
-    """As OnnxBackend sets them: idle threads sleep, so that they take no time from the PyTorch call
-    that comes next."""
-    options = ort.SessionOptions()
-    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.log_severity_level = 3
-    return options
 
 
 def in_turn(runs: dict, repeats: int) -> dict[str, float]:

@@ -1,11 +1,12 @@
-"""The Detector loop with onnxruntime's idle threads spinning or sleeping, on a quiet and on a loaded host:
+"""The Detector loop with onnxruntime's idle threads spinning or sleeping, on a quiet and a loaded host:
 python experiments/loaded_host.py [--model MODEL.onnx] [--frames 20] [--rounds 2] [--load 2]
 
-Two Detectors on the same model, one per setting of onnxruntime's session.intra_op.allow_spinning,
-step the standard bench sequence in turn (which goes first alternates), each feeding back its own
-state. The loop runs once as the host is, then again while `--load` single-threaded processes
-multiply 512 x 512 matrices without pause (another workload sharing the CPU, as on a robot's
-computer). Prints the per-stage p50 / p90 in ms of each setting in each condition.
+Two Detectors on the same model, idle onnxruntime threads spinning (onnxruntime's default) in one
+and sleeping (OnnxBackend's default) in the other, step the standard bench sequence in turn (which
+goes first alternates), each feeding back its own state. The loop runs once as the host is, then
+again while `--load` single-threaded processes multiply 512 x 512 matrices without pause (another
+workload sharing the CPU, as on a robot's computer). Prints the per-stage p50 / p90 in ms of each
+setting in each condition.
 """
 
 from __future__ import annotations

@@ -107,16 +107,33 @@ def check_graph(session: ort.InferenceSession, grid: Grid, path: str) -> None:
                 raise GraphSpecError(path, name, f"{kind} {aspect}", expected, got)
 
 
+def session_options(threads: int = 2, spin: bool = False) -> ort.SessionOptions:
+    """onnxruntime options as OnnxBackend sets them: `threads` intra-op threads, 1 inter-op, full graph
+    optimisation, errors-only logging. spin: idle intra-op threads spin-wait for the next parallel
+    section (onnxruntime's session.intra_op.allow_spinning) instead of sleeping.
+
+    Off by default. On the 2-core development machine (experiments/loaded_host.py, the Detector
+    loop): with the CPU otherwise idle, spinning made a step 1.04-1.12x faster; with one or two other
+    busy processes on the CPU it made it 1.4-1.7x slower. Spinning threads also take CPU time from
+    whatever runs next, PyTorch included when the two are timed in turn.
+    """
+    if not isinstance(threads, int) or threads < 1:
+        raise InputError("threads", "a positive int", repr(threads))
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
+    return options
+
+
 class OnnxBackend:
     """One onnxruntime InferenceSession of a contract model file.
 
-    threads: intra-op threads (default 2; inter-op is 1); providers: onnxruntime execution providers
-    (default CPU). spin: idle intra-op threads spin-wait for the next parallel section
-    (onnxruntime's session.intra_op.allow_spinning) instead of sleeping. Off by default: on a quiet
-    2-core host spinning makes a step about 1.1x faster, but with other work on the CPU it makes it
-    about 1.5x slower (experiments/loaded_host.py). Graph optimisation is ORT_ENABLE_ALL. Opening
-    refuses a missing or unreadable file, another contract version, incomplete metadata, and a graph
-    whose inputs or outputs differ from `metadata.grid`'s specs.
+    threads: intra-op threads (default 2; inter-op is 1); spin: idle threads spin-wait instead of
+    sleeping (default off, see `session_options`); providers: onnxruntime execution providers
+    (default CPU). Opening refuses a missing or unreadable file, another contract version, incomplete
+    metadata, and a graph whose inputs or outputs differ from `metadata.grid`'s specs.
     """
 
     def __init__(self, path: str | Path, *, providers: Sequence[str] | None = None,
@@ -125,14 +142,7 @@ class OnnxBackend:
         name = str(self.path)
         if not self.path.is_file():
             raise ModelLoadError(name, "no such file")
-        if threads is not None and (not isinstance(threads, int) or threads < 1):
-            raise InputError("threads", "a positive int", repr(threads))
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 2 if threads is None else threads
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.log_severity_level = 3  # errors only: the constant-folding notes on load are noise
+        options = session_options(2 if threads is None else threads, spin)
         data = self.path.read_bytes()
         try:  # onnxruntime prints a provider-fallback notice to stdout on failure: keep stdout clean (--json)
             with contextlib.redirect_stdout(io.StringIO()):
