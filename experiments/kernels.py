@@ -1,5 +1,5 @@
 """Where onnxruntime and PyTorch eager spend a frame, kernel class by kernel class:
-python experiments/kernels.py [--model MODEL.onnx] [--checkpoint lef.pt] [--frames 8] [--threads 2]
+python experiments/kernels.py [--model MODEL.onnx] [--checkpoint lef.pt] [--frames 8] [--threads 2] [--spin]
 
 Both run the same weights on the same inputs (onnxruntime with OnnxBackend's session options,
 `lef_runtime.backend.session_options`): the graph inputs of the standard bench sequence's frames
@@ -105,7 +105,7 @@ def in_turn(runs: dict, repeats: int) -> dict[str, float]:
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
-def single_kernels(threads: int, rows: int) -> list[tuple[str, dict[str, float]]]:
+def single_kernels(threads: int, spin: bool, rows: int) -> list[tuple[str, dict[str, float]]]:
     """LayerNorm and one linear layer on (rows, 64) float32 tokens, each framework on its own kernel."""
     from onnx import TensorProto, helper, numpy_helper
 
@@ -120,7 +120,7 @@ def single_kernels(threads: int, rows: int) -> list[tuple[str, dict[str, float]]
              ("linear 64 -> 128", helper.make_node("Gemm", ["x", "w", "b"], ["y"], transB=1),
               [numpy_helper.from_array(w, "w"), numpy_helper.from_array(b, "b")],
               lambda t: torch.nn.functional.linear(t, torch.from_numpy(w), torch.from_numpy(b)))]
-    options = session_options(threads)
+    options = session_options(threads, spin)
     tokens, out = torch.from_numpy(x), []
     for name, node, weights, torch_fn in cases:
         tokens_in = helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, 64])
@@ -142,12 +142,14 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="model_src/lef_model/weights/lef.pt")
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--spin", action="store_true",
+                        help="onnxruntime's idle threads spin-wait (default: they sleep, as in the runtime)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)
     frames = graph_inputs(args.model, args.frames)
     backend = TorchBackend(load_checkpoint(args.checkpoint)[0])
-    options = session_options(args.threads)
+    options = session_options(args.threads, args.spin)
     session = ort.InferenceSession(args.model, options, providers=["CPUExecutionProvider"])
     for inputs in frames[:2]:
         backend.step(inputs)
@@ -172,7 +174,7 @@ def main() -> None:
     print(f"\nwhole graph without a profiler, in turn: onnxruntime {med['onnxruntime']:.1f} ms, "
           f"torch {med['torch']:.1f} ms (torch / onnxruntime {med['torch'] / med['onnxruntime']:.2f})")
     rows = int(np.mean([(f["num_points"] > 0).sum() for f in frames]))
-    for name, ms in single_kernels(args.threads, rows):
+    for name, ms in single_kernels(args.threads, args.spin, rows):
         print(f"{name} on ({rows}, 64) tokens, in turn: onnxruntime {ms['onnxruntime']:.3f} ms, "
               f"torch {ms['torch']:.3f} ms (onnxruntime / torch {ms['onnxruntime'] / ms['torch']:.2f})")
 
