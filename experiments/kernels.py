@@ -24,7 +24,7 @@ import torch
 from lef_model.backend import TorchBackend
 from lef_model.checkpoint import load_checkpoint
 from lef_runtime.backend import OnnxBackend, session_options
-from lef_runtime.bench import standard_frames
+from lef_runtime.bench import RecordingBackend, standard_frames
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from torch.profiler import ProfilerActivity, profile
 
@@ -43,25 +43,14 @@ CLASSES = {  # class: (onnxruntime op types, aten ops)
 REST = "elementwise and the rest"
 
 
-class Recorder:
-    """An OnnxBackend that keeps a copy of every step's graph inputs."""
-
-    def __init__(self, backend: OnnxBackend) -> None:
-        self.backend, self.metadata, self.path = backend, backend.metadata, backend.path
-        self.inputs: list[dict[str, np.ndarray]] = []
-
-    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        self.inputs.append({k: v.copy() for k, v in inputs.items()})
-        return self.backend.step(inputs)
-
-
 def graph_inputs(model: str, count: int) -> list[dict[str, np.ndarray]]:
     """The graph inputs of the last `count` of the bench sequence's first count + 3 frames."""
-    recorder = Recorder(OnnxBackend(model, threads=2))
-    detector = Detector(recorder)
+    recording = RecordingBackend(OnnxBackend(model, threads=2))
+    detector, inputs = Detector(recording), []
     for frame in standard_frames(count + 3):
         detector.step(*frame)
-    return recorder.inputs[3:]
+        inputs.append({k: v.copy() for k, v in recording.last.items()})
+    return inputs[3:]
 
 
 def classify(times: Counter, column: int) -> Counter:
@@ -128,7 +117,7 @@ def single_kernels(threads: int, spin: bool, rows: int) -> list[tuple[str, dict[
                                   [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], weights)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 20)], ir_version=9)
         session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
-        with torch.no_grad():
+        with torch.inference_mode():
             runs = {"onnxruntime": lambda s=session: s.run(None, {"x": x}),
                     "torch": lambda f=torch_fn: f(tokens)}
             in_turn(runs, 10)
@@ -165,9 +154,9 @@ def main() -> None:
     print(f"{'all':36s} {sum(ort_ms.values()):12.2f} {sum(torch_ms.values()):8.2f}")
 
     wall = {"onnxruntime": [], "torch": []}
-    for i, inputs in enumerate(frames * 2):
+    for inputs in frames * 2:
         one = in_turn({"onnxruntime": lambda x=inputs: session.run(None, x),
-                       "torch": lambda x=inputs: backend.step(x)}, 2 + i % 2)
+                       "torch": lambda x=inputs: backend.step(x)}, 2)
         for name, ms in one.items():
             wall[name].append(ms)
     med = {name: float(np.median(t)) for name, t in wall.items()}

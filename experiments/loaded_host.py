@@ -17,7 +17,6 @@ import subprocess
 import sys
 
 import numpy as np
-from lef_runtime.backend import OnnxBackend
 from lef_runtime.bench import standard_frames
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 
@@ -27,7 +26,7 @@ SETTINGS = {"spinning": True, "sleeping": False}
 
 def in_turn(model: str, frames: list, rounds: int, warmup: int = 3) -> dict[str, dict[str, list[float]]]:
     """{setting: {stage: [ms per timed frame]}} with the two Detectors stepped in turn."""
-    detectors = {name: Detector(OnnxBackend(model, threads=2, spin=spin)) for name, spin in SETTINGS.items()}
+    detectors = {name: Detector(model, threads=2, spin=spin) for name, spin in SETTINGS.items()}
     samples: dict[str, dict[str, list[float]]] = {name: {} for name in SETTINGS}
     for r in range(rounds):
         for name in detectors:

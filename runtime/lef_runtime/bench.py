@@ -170,7 +170,7 @@ def lef_by_history(detector: Detector, frames: Sequence[RawFrame], histories: Se
              "latency_ms": _stages([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
 
 
-class _Recording:
+class RecordingBackend:
     """An OnnxBackend that keeps the graph inputs of its last step."""
 
     def __init__(self, backend: OnnxBackend) -> None:
@@ -188,7 +188,7 @@ def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, ti
     history length h: frame max(histories) stepped `timed` times from the state of the h frames before it.
     keep_inputs: "graph_inputs" holds the last timed frame's graph inputs (arrays, not JSON: `run_bench`
     counts their multiply-adds and drops them)."""
-    recording = _Recording(OnnxBackend(model or BUNDLED_MODEL, threads=threads))
+    recording = RecordingBackend(OnnxBackend(model or BUNDLED_MODEL, threads=threads))
     detector = Detector(recording)
     diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
     result = loop_stats(diagnostics[warmup:])
