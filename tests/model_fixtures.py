@@ -15,7 +15,8 @@ SMALL_GRID = Grid(x_min=-6.4, x_max=6.4, y_min=-6.4, y_max=6.4, max_pillars=256,
 
 def small_config(fusion: str = "late_to_early", **overrides) -> ModelConfig:
     base = ModelConfig(grid=SMALL_GRID, d_model=16, heads=2, pfn_dim=16, set_size=16,
-                       coarse_capacity=(128, 64), time_dim=8)
+                       coarse_capacity=(128, 64, 32), time_dim=8, diffusion_seeds=64,
+                       diffusion_capacity=256)
     return variant_config(fusion, base, **overrides)
 
 

@@ -15,7 +15,7 @@ from model_fixtures import SMALL_GRID, frame_inputs, random_points, small_config
 GRID_KEYS = ("x_min", "x_max", "y_min", "y_max", "max_pillars", "max_points_per_pillar", "history_size",
              "max_boxes")
 SMALL_MODEL = {"grid": {k: getattr(SMALL_GRID, k) for k in GRID_KEYS}, "d_model": 16, "heads": 2,
-               "pfn_dim": 16, "set_size": 16, "coarse_capacity": [128, 64], "time_dim": 8}
+               "pfn_dim": 16, "set_size": 16, "coarse_capacity": [128, 64, 32], "time_dim": 8}
 TINY_TRAIN = {"steps": 2, "accumulate": 1, "warmup": 1, "frames_per_sequence": 6, "samples_per_sequence": 3,
               "history_window": 3, "crop": 3.2, "crop_pillars": 128, "crop_history": 32,
               "crop_coarse": [64, 32], "threads": 1, "checkpoint_every": 1}

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lef_runtime.cli import main
+from lef_runtime.contract import CONTRACT_VERSION
 from lef_runtime.detect import parse_extrinsic
 from lef_runtime.errors import InputError
 from lef_runtime.evaluation import parse_seeds
@@ -195,7 +196,8 @@ def test_inspect_prints_the_capacities_and_its_json_parses(small_onnx, capsys):
     assert code == 0
     assert info["capacities"] == {"max_pillars": 256, "max_points_per_pillar": 8, "history_size": 64,
                                   "history_dim": 16, "max_boxes": 16}
-    assert info["contract_version"] == "1" and info["file_size_bytes"] == small_onnx.stat().st_size
+    assert info["contract_version"] == CONTRACT_VERSION
+    assert info["file_size_bytes"] == small_onnx.stat().st_size
     assert {"name": "boxes", "shape": [16, 7], "dtype": "float32"} in info["outputs"]
     assert info["opsets"]["ai.onnx"] >= 17 and info["training"] == {"note": "random weights, test fixture"}
 

@@ -148,7 +148,7 @@ def test_every_fusion_and_attention_variant_runs_forward_and_backward(fusion, at
     out = model(frame_inputs(cfg, random_points(rng, 2000, features=feats), state, dt=0.1))
     boxes = torch.tensor([[0.0, 0.0, 0.8, 4.0, 2.0, 1.6, 0.3]])
     targets = build_targets(cfg.grid, out["token_coords"], out["token_valid"], boxes, torch.tensor([0]), 0.32)
-    loss = detection_loss(out, targets)["loss"]
+    loss = detection_loss(out, targets, cfg.grid)["loss"]
     loss.backward()
     assert torch.isfinite(loss)
     grads = [p.grad for p in model.parameters() if p.grad is not None]
@@ -172,7 +172,7 @@ def test_a_few_optimisation_steps_on_one_sample_lower_the_loss():
         out = model(inputs)
         targets = build_targets(cfg.grid, out["token_coords"], out["token_valid"], torch.from_numpy(box),
                                 torch.tensor([0]), 0.32)
-        loss = detection_loss(out, targets)["loss"]
+        loss = detection_loss(out, targets, cfg.grid)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -37,15 +37,17 @@ PAGE = 4096
 
 @pytest.fixture(scope="module")
 def history_onnx(small_onnx, tmp_path_factory) -> Path:
-    """small_onnx with its foreground threshold constant set to -0.5: every valid token joins the history."""
+    """small_onnx with its foreground threshold constants set to -0.5: every valid token joins the history
+    (and seeds voxel diffusion, which compares against the same threshold)."""
     proto = onnx.load(str(small_onnx))
     threshold = ModelMetadata.from_props({p.key: p.value for p in proto.metadata_props}).foreground_threshold
     inits = {i.name: i for i in proto.graph.initializer}
     hits = [inits[name] for node in proto.graph.node if node.op_type == "Greater" for name in node.input
             if name in inits and numpy_helper.to_array(inits[name]).shape == ()
             and np.isclose(numpy_helper.to_array(inits[name]), threshold)]
-    assert len(hits) == 1, "expected one Greater against the foreground threshold"
-    hits[0].CopyFrom(numpy_helper.from_array(np.array(-0.5, np.float32), hits[0].name))
+    assert hits, "expected a Greater against the foreground threshold"
+    for hit in hits:
+        hit.CopyFrom(numpy_helper.from_array(np.array(-0.5, np.float32), hit.name))
     path = tmp_path_factory.mktemp("history") / "history.onnx"
     onnx.save(proto, str(path))
     seal(path)  # a deliberate edit: record the new checksum

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from lef_model.checkpoint import load_checkpoint
 from lef_model.data import SequenceSampler, frame_drop
 from lef_model.train import TrainConfig, train
 from lef_runtime import contract as c
+from lef_runtime.errors import InputError
 from lef_runtime.geometry import relative_pose
 from model_fixtures import small_config
 
@@ -76,3 +78,14 @@ def test_torchrun_data_parallel_trains_with_two_processes(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     _, ckpt = load_checkpoint(tmp_path / "ddp" / "last.pt")
     assert ckpt["step"] == 2
+
+
+def test_the_device_path_trains_on_the_named_device_and_cuda_without_a_gpu_is_a_clear_error(tmp_path):
+    """`device` moves the model, its inputs and the losses (the path `--device cuda` takes), run here on
+    the CPU device given by name; asking for CUDA where torch sees none is an InputError, not a crash."""
+    train(replace(_tiny_train_config(1), device="cpu"), tmp_path / "cpu")
+    _, ckpt = load_checkpoint(tmp_path / "cpu" / "last.pt")
+    assert ckpt["step"] == 1 and ckpt["train_config"]["device"] == "cpu"
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="device"):
+            train(replace(_tiny_train_config(1), device="cuda"), tmp_path / "cuda")

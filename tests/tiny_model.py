@@ -11,6 +11,7 @@ with cell (row, col), centre cx = x_min + (col + 0.5) v, cy = y_min + (row + 0.5
   next_history_features  history_features + 1
   next_history_coords    pillar_coords[:K] where num_points[:K] > 0, else history_coords
   next_history_valid     history_valid | (num_points[:K] > 0)
+  diffusion_overflow     0
 
 `points` and `prev_from_cur` are graph inputs the graph does not read, so a test may declare them
 with a wrong shape or dtype and still get a loadable file.
@@ -25,6 +26,7 @@ import onnx
 from lef_runtime.contract import (
     BOX_VALID,
     BOXES,
+    DIFFUSION_OVERFLOW,
     DT,
     HISTORY_COORDS,
     HISTORY_FEATURES,
@@ -100,6 +102,7 @@ def _nodes(grid: Grid) -> list[onnx.NodeProto]:
         node("Or", [HISTORY_VALID, "occupied_k"], [NEXT_HISTORY_VALID]),
         node("Unsqueeze", ["occupied_k", "axis1"], ["occupied_k1"]),  # (K, 1)
         node("Where", ["occupied_k1", "pc_k", HISTORY_COORDS], [NEXT_HISTORY_COORDS]),
+        _const(DIFFUSION_OVERFLOW, np.array([0], np.int32)),  # no diffusion
     ]
 
 
@@ -152,4 +155,5 @@ def expected_outputs(inputs: dict[str, np.ndarray], grid: Grid = TINY_GRID) -> d
         NEXT_HISTORY_FEATURES: inputs[HISTORY_FEATURES] + np.float32(1),
         NEXT_HISTORY_COORDS: np.where(occupied[:, None], coords[:k], inputs[HISTORY_COORDS]),
         NEXT_HISTORY_VALID: inputs[HISTORY_VALID] | occupied,
+        DIFFUSION_OVERFLOW: np.zeros(1, np.int32),
     }

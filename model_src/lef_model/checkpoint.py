@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import torch
+from lef_runtime.errors import ModelLoadError
 
 from .config import ModelConfig
 from .model import LEF
+
+SHIPPED = Path(__file__).parent / "weights" / "lef.pt"  # the bundled LEF model's weights
 
 
 def save_checkpoint(path: str | Path, model: LEF, config: ModelConfig | None = None, **extra) -> None:
@@ -24,8 +28,37 @@ def save_checkpoint(path: str | Path, model: LEF, config: ModelConfig | None = N
 
 
 def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
-    """The model in eval mode and the whole checkpoint dict."""
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    model = LEF(ModelConfig.from_dict(ckpt["model_config"]))
-    model.load_state_dict(ckpt["model"])
+    """The model in eval mode and the whole checkpoint dict.
+
+    The file is read with `weights_only=True`: tensors and plain values only, so a file that carries
+    anything else (an object whose unpickling would run code) is refused with a ModelLoadError before any
+    of it runs. A file that is not a checkpoint of this project is refused the same way."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelLoadError(str(path), "no such file") from None
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ModelLoadError(str(path), "not a plain checkpoint (tensors and plain values only); refused "
+                             f"without running anything in it: {first}") from None
+    if not isinstance(ckpt, dict) or not {"model_config", "model"} <= ckpt.keys():
+        raise ModelLoadError(str(path), "not a checkpoint written by `lef train` (no model_config / model)")
+    try:
+        model = LEF(ModelConfig.from_dict(ckpt["model_config"]))
+        model.load_state_dict(ckpt["model"])
+    except (TypeError, ValueError, KeyError, RuntimeError) as error:
+        raise ModelLoadError(str(path), f"its config or weights do not build this model: {error}") from None
     return model.eval(), ckpt
+
+
+def ship(path: str | Path, out: str | Path) -> None:
+    """Write the weights of a training checkpoint without its optimiser state: the file that ships."""
+    _, ckpt = load_checkpoint(path)
+    torch.save({key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt},
+               out)
+
+
+if __name__ == "__main__":  # python -m lef_model.checkpoint runs/lef/last.pt weights/lef.pt
+    import sys
+
+    ship(sys.argv[1], sys.argv[2])

@@ -11,6 +11,10 @@ FUSIONS = ("late_to_early", "none", "early_to_early", "late_to_late")
 ATTENTIONS = ("self", "cross", "mix")
 
 
+# The values of the parts added since the first checkpoints, for a stored config that lacks them.
+LEGACY = {"diffusion_kernel": 0, "iou_alpha": ()}
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     grid: Grid = field(default_factory=Grid)  # BEV grid and graph capacities (the ONNX contract)
@@ -21,8 +25,8 @@ class ModelConfig:
     heads: int = 4  # attention heads
     window: int = 10  # window edge in cells at every stride (paper: 10 x 10)
     set_size: int = 16  # tokens per attention set; a window of n tokens splits into ceil(n / set_size) sets
-    stage_blocks: tuple[int, ...] = (0, 2, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, ...
-    coarse_capacity: tuple[int, ...] = (4096, 2048)  # token capacity of each coarser stride
+    stage_blocks: tuple[int, ...] = (0, 2, 1, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, 8
+    coarse_capacity: tuple[int, ...] = (4096, 2048, 1024)  # token capacity of each coarser stride
     ffn_ratio: int = 2  # transformer MLP hidden width = ffn_ratio * d_model
     pfn_dim: int = 32  # pillar feature net width
     time_dim: int = 16  # sinusoidal time encoding width
@@ -31,6 +35,14 @@ class ModelConfig:
     calibration: bool = True  # inverse calibration of the history (off: the history stays in place)
     window_fusion: bool = True  # the window attention layer of the fusion stage (off: the 2d -> d join only)
     center_sigma_min: float = 0.32  # metres: smallest Gaussian sigma of the centre heatmap target
+    # Voxel diffusion (SWFormer): each of the `diffusion_seeds` most confident foreground tokens spawns
+    # the empty cells of its k x k neighbourhood (k = diffusion_kernel, 0 = off), at most
+    # `diffusion_capacity` of them, so that object centres have a token before the head runs.
+    diffusion_kernel: int = 9
+    diffusion_seeds: int = 1024
+    diffusion_capacity: int = 4096
+    # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
+    iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
@@ -43,6 +55,11 @@ class ModelConfig:
             raise ValueError(f"grid.history_dim {self.grid.history_dim} must equal d_model {self.d_model}")
         if len(self.coarse_capacity) != len(self.stage_blocks) - 1:
             raise ValueError("coarse_capacity needs one entry per stride after the first")
+        if self.diffusion_kernel and self.diffusion_kernel % 2 == 0:
+            raise ValueError(f"diffusion_kernel must be odd (or 0 = off), got {self.diffusion_kernel}")
+        if self.iou_alpha and len(self.iou_alpha) != len(self.grid.class_names):
+            raise ValueError(f"iou_alpha needs one value per class {self.grid.class_names}, "
+                             f"got {self.iou_alpha}")
         want = len(STACKED_POINT_FEATURES) if self.fusion == "early_to_early" else 4
         if len(self.grid.point_features) != want:
             raise ValueError(f"fusion {self.fusion} needs {want} point features, grid has "
@@ -65,7 +82,8 @@ class ModelConfig:
     def from_dict(cls, values: dict) -> ModelConfig:
         values = dict(values)
         values["grid"] = Grid.from_dict(values["grid"])
-        for key in ("stage_blocks", "coarse_capacity"):
+        values = {**LEGACY, **values}  # a checkpoint from before a part existed was trained without it
+        for key in ("stage_blocks", "coarse_capacity", "iou_alpha"):
             values[key] = tuple(values[key])
         return cls(**values)
 

@@ -20,17 +20,23 @@ def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:
 
 
 class Heads(nn.Module):
-    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8)."""
+    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8) and,
+    with `iou`, the logit of the 3D IoU of the token's own decoded box with its object (T,)."""
 
-    def __init__(self, dim: int, classes: int) -> None:
+    def __init__(self, dim: int, classes: int, iou: bool = False) -> None:
         super().__init__()
         self.seg = mlp_head(dim, 1, bias=-2.0)
         self.heatmap = mlp_head(dim, classes, bias=-2.2)  # CenterNet's prior of ~0.1
         self.regression = mlp_head(dim, REG_DIM)
+        self.iou = mlp_head(dim, 1) if iou else None
 
-    def forward(self, x: Tensor, regression: bool = True) -> tuple[Tensor, Tensor, Tensor | None]:
-        """regression=False leaves the box regression out (None): the graph runs it on the top-M only."""
-        return self.seg(x)[:, 0], self.heatmap(x), self.regression(x) if regression else None
+    def forward(self, x: Tensor, regression: bool = True
+                ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+        """regression=False leaves the box regression and the IoU out (None): the graph runs them on the
+        top-M only."""
+        reg = self.regression(x) if regression else None
+        iou = self.iou(x)[:, 0] if regression and self.iou is not None else None
+        return self.seg(x)[:, 0], self.heatmap(x), reg, iou
 
 
 def decode_boxes(grid: Grid, coords: Tensor, reg: Tensor) -> Tensor:
@@ -53,11 +59,16 @@ def local_maxima(scores: Tensor, coords: Tensor, index: Tensor, shape: tuple[int
 
 
 def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tensor], coords: Tensor,
-              valid: Tensor, index: Tensor, min_score: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+              valid: Tensor, index: Tensor, min_score: float,
+              iou: Callable[[Tensor], Tensor] | None = None, alpha: tuple[float, ...] = ()
+              ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,).
 
     regress(tokens (M,)) -> the box regression (M, 8) of those tokens: the rows of a dense regression,
-    or the regression head run on the M tokens alone (the same rows, 56x fewer at the default sizes)."""
+    or the regression head run on the M tokens alone (the same rows, 56x fewer at the default sizes).
+    With iou(tokens (M,)) -> IoU logits (M,), the score of the M peaks is rectified to
+    heat^(1 - a) * iou^a, a = alpha[class] (AFDetV2), so the best-placed of two peaks ranks first; the
+    outputs are then in no particular order."""
     m = grid.max_boxes
     classes = heat_logits.shape[1]
     scores = mask_rows(torch.sigmoid(heat_logits), valid)
@@ -67,7 +78,12 @@ def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tenso
     token = (idx // classes).clamp(max=coords.shape[0] - 1)
     keep = top > min_score
     boxes = decode_boxes(grid, coords[token], regress(token))
-    labels = ((idx % classes) * keep.to(idx.dtype)).to(torch.int32)
+    label = idx % classes
+    if iou is not None:
+        a = torch.tensor(alpha, dtype=top.dtype, device=top.device)[label]
+        top = top.clamp(min=0.0) ** (1.0 - a) * torch.sigmoid(iou(token)) ** a
+        keep = top > min_score
+    labels = (label * keep.to(idx.dtype)).to(torch.int32)
     return mask_rows(boxes, keep), top * keep.to(top.dtype), labels, keep
 
 

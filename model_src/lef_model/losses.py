@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from lef_runtime.contract import Grid
 from torch import Tensor
 
-from .targets import Targets
+from .targets import Targets, iou_targets
 
 
 def sigmoid_focal_loss(logits: Tensor, target: Tensor, mask: Tensor, alpha: float = 0.25,
@@ -37,11 +38,23 @@ def box_loss(regression: Tensor, target: Tensor, weight: Tensor) -> Tensor:
     return (loss * weight).sum() / torch.clamp(weight.sum(), min=1.0)
 
 
-def detection_loss(out: dict[str, Tensor], targets: Targets, seg_weight: float = 1.0,
+def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Binary cross-entropy of the predicted IoU against the IoU of the token's own box, over `mask`."""
+    loss = F.binary_cross_entropy_with_logits(logits, target, reduction="none") * mask
+    return loss.sum() / torch.clamp(mask.sum(), min=1.0)
+
+
+def detection_loss(out: dict[str, Tensor], targets: Targets, grid: Grid, seg_weight: float = 1.0,
                    center_weight: float = 1.0) -> dict[str, Tensor]:
-    """The three terms and their weighted sum, from the model's stride-1 token outputs."""
+    """The terms and their weighted sum, from the model's stride-1 token outputs (the IoU term where the
+    model has an IoU head)."""
     mask = out["token_valid"].to(torch.float32)
     seg = sigmoid_focal_loss(out["seg_logits"], targets.foreground, mask)
     center = center_focal_loss(out["heat_logits"], targets.heatmap, mask)
     box = box_loss(out["regression"], targets.regression, targets.regression_weight)
-    return {"loss": seg_weight * seg + center_weight * center + box, "seg": seg, "center": center, "box": box}
+    terms = {"seg": seg, "center": center, "box": box}
+    if out.get("iou_logits") is not None:
+        target, supervised = iou_targets(grid, out["token_coords"], out["regression"], targets)
+        terms["iou"] = iou_loss(out["iou_logits"], target, supervised.to(torch.float32))
+    total = seg_weight * seg + center_weight * center + box + terms.get("iou", 0.0)
+    return {"loss": total, **terms}

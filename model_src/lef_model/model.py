@@ -18,9 +18,10 @@ from .attention import WindowAttentionLayer
 from .backbone import Backbone
 from .calibration import HistoryFusion, inverse_calibrate
 from .config import ModelConfig
+from .diffusion import Diffusion
 from .heads import Heads, next_state, top_boxes
 from .pillar_net import PillarFeatureNet
-from .sparse import mask_rows
+from .sparse import cell_ids, index_map, mask_rows
 
 
 class FusionStage(nn.Module):
@@ -60,7 +61,8 @@ class LEF(nn.Module):
         self.embed = nn.Linear(cfg.pfn_dim, d)
         self.fusion = FusionStage(cfg) if cfg.fusion in ("late_to_early", "late_to_late") else None
         self.backbone = Backbone(cfg)
-        self.heads = Heads(d, len(cfg.grid.class_names))
+        self.diffusion = Diffusion(cfg) if cfg.diffusion_kernel else None
+        self.heads = Heads(d, len(cfg.grid.class_names), iou=bool(cfg.iou_alpha))
 
     def forward(self, inputs: dict[str, Tensor], dense: bool = True) -> dict[str, Tensor]:
         """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval).
@@ -98,10 +100,21 @@ class LEF(nn.Module):
         if cfg.fusion == "late_to_late":
             x = self.fusion(x, history, hist_index, dt, levels[0])
 
-        seg, heat, reg = self.heads(x, regression=dense)
+        index, wanted = levels[0].index, torch.zeros(1, dtype=torch.int64, device=x.device)
+        if self.diffusion is not None:  # new tokens around the foreground; the head runs on the union
+            seeds = self.heads.seg(x)[:, 0]
+            x, coords, valid, wanted = self.diffusion(x, coords, valid, index, seeds)
+            n_cells = g.rows * g.cols
+            index = index_map(cell_ids(coords, valid, g.cols, n_cells), n_cells)
+
+        seg, heat, reg, iou = self.heads(x, regression=dense)
         regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regression(x[tokens]))
-        boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, levels[0].index,
-                                                     cfg.min_box_score)
+        rescore = None
+        if self.heads.iou is not None:
+            rescore = ((lambda tokens: iou[tokens]) if dense
+                       else (lambda tokens: self.heads.iou(x[tokens])[:, 0]))
+        boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, index,
+                                                     cfg.min_box_score, rescore, cfg.iou_alpha)
         # The next state is drawn from the tokens this frame observed (the filled pillars, the first n):
         # a cell only the history covers is fused for one frame, then left out. Carried on, those cells
         # kept their foreground score and filled the state with a trail of stale cells (about two thirds
@@ -111,8 +124,9 @@ class LEF(nn.Module):
         return {
             c.BOXES: boxes, c.SCORES: scores, c.LABELS: labels, c.BOX_VALID: box_valid,
             c.NEXT_HISTORY_FEATURES: feats, c.NEXT_HISTORY_COORDS: cells, c.NEXT_HISTORY_VALID: keep,
+            c.DIFFUSION_OVERFLOW: (wanted - cfg.diffusion_capacity).clamp(min=0).to(torch.int32),
             "token_coords": coords, "token_valid": valid, "seg_logits": seg, "heat_logits": heat,
-            "regression": reg,
+            "regression": reg, "iou_logits": iou, "diffusion_wanted": wanted,
         }
 
     def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:

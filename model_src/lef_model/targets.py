@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
+import numpy as np
 import torch
 from lef_runtime.contract import Grid
+from lef_runtime.iou import iou_3d
 from torch import Tensor
+
+from .heads import decode_boxes
 
 INSIDE_WEIGHT = 2.0  # regression weight shared by the tokens inside one box
 
@@ -17,6 +21,12 @@ class Targets:
     heatmap: Tensor  # (T, C) Gaussian of the distance to the nearest centre of each class; 1 at the peak
     regression: Tensor  # (T, 8) dx, dy (cells), z, log l, log w, log h, sin, cos of the assigned box
     regression_weight: Tensor  # (T,) > 0 where the regression is supervised
+    boxes: Tensor  # (G, 7) the ground truth
+    assigned: Tensor  # (T,) int64: the box each token regresses (meaningful where regression_weight > 0)
+
+    def to(self, device: torch.device | str) -> Targets:
+        """The same targets on `device` (they are built on the CPU)."""
+        return Targets(*(getattr(self, f.name).to(device) for f in fields(self)))
 
 
 def token_centres(grid: Grid, coords: Tensor) -> Tensor:
@@ -49,7 +59,7 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
     weight = torch.zeros(t)
     fg = torch.zeros(t)
     if boxes.shape[0] == 0:
-        return Targets(fg, heat, reg, weight)
+        return Targets(fg, heat, reg, weight, boxes, torch.zeros(t, dtype=torch.int64))
     d = xy[:, None, :] - boxes[None, :, :2]  # (T, G, 2)
     cos, sin = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
     local_x = d[..., 0] * cos + d[..., 1] * sin
@@ -80,4 +90,20 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
     value = gauss.gather(1, best[:, None])[:, 0]  # the assigned box's Gaussian value
     centre_weight = torch.where(value >= 0.5, value, torch.zeros_like(value))
     weight = torch.maximum(centre_weight, inside_weight)
-    return Targets(fg, heat, reg, weight)
+    return Targets(fg, heat, reg, weight, boxes, best)
+
+
+@torch.no_grad()
+def iou_targets(grid: Grid, coords: Tensor, regression: Tensor, targets: Targets) -> tuple[Tensor, Tensor]:
+    """The IoU head's target: the 3D IoU of each supervised token's decoded box (the network's own
+    regression) with the box it is assigned to, (T,), and the mask of the supervised tokens (T,)."""
+    mask = targets.regression_weight > 0
+    target = torch.zeros(coords.shape[0])
+    rows = torch.nonzero(mask)[:, 0].cpu()
+    if len(rows) == 0:
+        return target.to(coords.device), mask
+    pred = decode_boxes(grid, coords.cpu()[rows], regression.detach().cpu()[rows].float()).numpy()
+    overlap = iou_3d(pred, targets.boxes.cpu().numpy())  # (n, G), only pairs that can overlap are clipped
+    assigned = targets.assigned.cpu()[rows].numpy()
+    target[rows] = torch.from_numpy(overlap[np.arange(len(rows)), assigned]).float()
+    return target.to(coords.device), mask

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
+from lef_runtime.errors import InputError
 from tqdm import tqdm
 
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -29,7 +30,7 @@ TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; valida
 @dataclass(frozen=True)
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 3600  # optimiser steps (the shipped run: about 1.5 s each here, one thread per model)
+    steps: int = 2400  # optimiser steps (the shipped run: about 2.3 s each here, one thread per model)
     accumulate: int = 2  # samples per optimiser step (per process)
     lr: float = 2e-3  # peak learning rate
     weight_decay: float = 0.01
@@ -40,11 +41,12 @@ class TrainConfig:
     crop: float = 25.6  # half-size (m) of the square crop trained on; its centre is drawn in the full grid
     crop_pillars: int = 8192  # crop capacities (the deployed grid keeps the model config's)
     crop_history: int = 1024
-    crop_coarse: tuple[int, ...] = (4096, 2048)
+    crop_coarse: tuple[int, ...] = (4096, 2048, 1024)
     frames_per_sequence: int = 30  # frames simulated per training sequence
     samples_per_sequence: int = 12  # samples drawn from one sequence before the next is simulated
     seed: int = 0  # offsets the training sequence seeds and the sampling RNG
     threads: int = 2  # torch intra-op threads per process
+    device: str = "cpu"  # "cuda": the model, its inputs and the losses on the GPU (targets built on the CPU)
     checkpoint_every: int = 50  # optimiser steps between checkpoints
     time_budget_min: float = 0.0  # stop early (with a checkpoint) after this many minutes; 0 = no limit
 
@@ -68,11 +70,11 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
-def unroll(model: LEF, passes, grid) -> tuple[dict, object]:
+def unroll(model: LEF, passes, grid, device: torch.device | str = "cpu") -> tuple[dict, object]:
     """Run the passes in order, feeding the state back; gradients only through the last pass."""
-    state = {k: torch.from_numpy(v) for k, v in grid.empty_state().items()}
+    state = {k: torch.from_numpy(v).to(device) for k, v in grid.empty_state().items()}
     for i, p in enumerate(passes):
-        inputs = {k: torch.from_numpy(v) for k, v in p.inputs.items()} | state
+        inputs = {k: torch.from_numpy(v).to(device) for k, v in p.inputs.items()} | state
         last = i == len(passes) - 1
         with torch.set_grad_enabled(last and model.training):
             out = model(inputs)
@@ -88,6 +90,19 @@ def _distributed() -> tuple[int, int]:
     return 0, 1
 
 
+def _device(name: str) -> torch.device:
+    """The training device: a process of a multi-GPU `torchrun` takes the GPU of its local rank."""
+    device = torch.device(name)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError("device", "cpu, or cuda on a machine where torch sees a GPU",
+                             f"{name!r} (torch.cuda.is_available() is False)")
+        if device.index is None and "LOCAL_RANK" in os.environ:
+            device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
+        torch.cuda.set_device(device)
+    return device
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     """Train into out_dir (checkpoint `last.pt`, `log.jsonl`); resume from `last.pt` if present."""
     out_dir = Path(out_dir)
@@ -95,7 +110,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     crop_cfg = cfg.crop_model()
-    model = LEF(crop_cfg)
+    device = _device(cfg.device)
+    model = LEF(crop_cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step = 0
     ckpt_path = out_dir / "last.pt"
@@ -103,11 +119,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
         deployed, ckpt = load_checkpoint(ckpt_path)
         if ckpt["model_config"] != cfg.model.to_dict():
             raise ValueError(f"{ckpt_path} holds another model config; train into a new folder")
-        model.load_state_dict(deployed.state_dict())
+        model.load_state_dict(deployed.state_dict())  # onto the model's device
         opt.load_state_dict(ckpt["optimizer"])
         step = ckpt["step"]
     model.train()
-    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda"
+                                                        else None)
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "train_config.json").write_text(json.dumps(_as_dict(cfg), indent=2))
@@ -131,11 +150,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                        else fixed_history(target, cfg.max_history))
             centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
                       rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
-            out, last = unroll(net, sampler.passes(indices, centre), grid)
-            targets = build_targets(grid, out["token_coords"], out["token_valid"],
+            out, last = unroll(net, sampler.passes(indices, centre), grid, device)
+            targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
-                                    cfg.model.center_sigma_min)
-            losses = detection_loss(out, targets)
+                                    cfg.model.center_sigma_min).to(device)
+            losses = detection_loss(out, targets, grid)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v.detach()) / cfg.accumulate
@@ -150,7 +169,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                         center=f"{totals['center']:.3f}", box=f"{totals['box']:.3f}")
         out_of_time = cfg.time_budget_min > 0 and time.monotonic() - start > cfg.time_budget_min * 60
         if world > 1:  # every process stops at the same step
-            flag = torch.tensor([float(out_of_time)])
+            flag = torch.tensor([float(out_of_time)], device=device)
             dist.broadcast(flag, 0)
             out_of_time = bool(flag.item())
         if rank == 0:

@@ -5,11 +5,49 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from .errors import LefError
+
+
+def _number(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False):
+    """An argparse type: a `kind` number in [low, high] ((low, high] with low_open), named in the error."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        below = low is not None and (value <= low if low_open else value < low)
+        if below or (high is not None and value > high):
+            lo = "" if low is None else f"{'>' if low_open else '>='} {low:g}"
+            hi = "" if high is None else f"<= {high:g}"
+            raise argparse.ArgumentTypeError(f"expected a value {' and '.join(x for x in (lo, hi) if x)}, "
+                                             f"got {text}")
+        return value
+    parse.__name__ = kind.__name__  # argparse names the type in its message
+    return parse
+
+
+COUNT = _number(int, 1)  # frames, steps, threads: at least one
+SEED = _number(int, 0, 2**32 - 1)
+FRACTION = _number(float, 0.0, 1.0)  # a score threshold
+IOU = _number(float, 0.0, 1.0, low_open=True)
+
+
+def _output_file(text: str) -> str:
+    """An argparse type: a file path whose folder exists, so a run does not end in a traceback at the end."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; expected a file path")
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"the folder {path.parent} does not exist")
+    return text
 
 
 def _train_extra(what: str) -> None:
@@ -25,14 +63,19 @@ def _train_extra(what: str) -> None:
 def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("out_dir", help="run folder: last.pt, log.jsonl, train_config.json (resumes if present)")
     p.add_argument("--fusion", default="late_to_early",
-                   choices=["late_to_early", "none", "early_to_early", "late_to_late"])
-    p.add_argument("--attention", default="self", choices=["self", "cross", "mix"])
-    p.add_argument("--steps", type=int, default=None, help="optimiser steps (default: TrainConfig.steps)")
-    p.add_argument("--time-budget-min", type=float, default=0.0,
+                   choices=["late_to_early", "none", "early_to_early", "late_to_late"],
+                   help="temporal fusion: late_to_early (LEF, default), none (single frame), early_to_early "
+                   "(point stacking), late_to_late")
+    p.add_argument("--attention", default="self", choices=["self", "cross", "mix"],
+                   help="the fusion's window attention keys: self, cross (history) or mix (default self)")
+    p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
+    p.add_argument("--time-budget-min", type=_number(float, 0.0), default=0.0,
                    help="stop with a checkpoint after this many minutes (0: run all steps)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2, help="torch threads per process")
+    p.add_argument("--seed", type=SEED, default=0,
+                   help="offsets the training sequences and sampling (default 0)")
+    p.add_argument("--threads", type=COUNT, default=2, help="torch threads per process")
     p.add_argument("--no-resume", action="store_true", help="refuse to continue an existing run folder")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -43,7 +86,7 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.train import TrainConfig, train
 
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
-                      threads=args.threads, time_budget_min=args.time_budget_min)
+                      threads=args.threads, time_budget_min=args.time_budget_min, device=args.device)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     path = train(cfg, args.out_dir, resume=not args.no_resume)
@@ -53,8 +96,8 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _add_export(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="a checkpoint written by `lef train` (last.pt)")
-    p.add_argument("-o", "--output", required=True, help="the .onnx file to write")
-    p.add_argument("--parity-frames", type=int, default=3,
+    p.add_argument("-o", "--output", required=True, type=_output_file, help="the .onnx file to write")
+    p.add_argument("--parity-frames", type=COUNT, default=3,
                    help="real-size simulated frames onnxruntime must reproduce before the file is written")
 
 
@@ -90,9 +133,10 @@ def _run_ablate(args: argparse.Namespace) -> int:
 
 
 def _add_simulate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out", help="output .mcap")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=50)
+    p.add_argument("out", type=_output_file, help="output .mcap")
+    p.add_argument("--seed", type=SEED, default=0, help="simulated sequence (default 0; < 1000000 are "
+                   "validation sequences)")
+    p.add_argument("--frames", type=COUNT, default=50, help="frames to simulate (default 50)")
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
@@ -112,7 +156,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 def _add_model(p: argparse.ArgumentParser, json_help: str = "print the result as one JSON document") -> None:
     p.add_argument("--model", default=None,
                    help="a LEF .onnx file (default: the bundled model, lef_runtime/models/lef.onnx)")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (default 2)")
+    p.add_argument("--threads", type=COUNT, default=2, help="onnxruntime intra-op threads (default 2)")
     p.add_argument("--json", action="store_true", help=json_help + " on stdout (progress stays on stderr)")
 
 
@@ -124,8 +168,8 @@ def _print_json(value: object) -> None:
 
 def _add_demo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="lef-demo", help="output folder (default ./lef-demo)")
-    p.add_argument("--seed", type=int, default=7, help="simulated validation sequence (default 7)")
-    p.add_argument("--frames", type=int, default=40, help="frames to simulate (default 40)")
+    p.add_argument("--seed", type=SEED, default=7, help="simulated validation sequence (default 7)")
+    p.add_argument("--frames", type=COUNT, default=40, help="frames to simulate (default 40)")
     _add_model(p, "print the summary")
 
 
@@ -143,7 +187,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 def _add_detect(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="an MCAP file (ROS2, ROS1, Foxglove), or a file or folder of KITTI .bin, "
                    "nuScenes .pcd.bin or .pcd point clouds")
-    p.add_argument("-o", "--output", required=True,
+    p.add_argument("-o", "--output", required=True, type=_output_file,
                    help="the .mcap file to write (SceneUpdate boxes, points, poses in the vehicle frame)")
     p.add_argument("--jsonl", default=None, help="also write one JSON Lines record per input frame")
     p.add_argument("--png-dir", default=None, help="also draw a BEV picture of every frame into this folder")
@@ -152,12 +196,12 @@ def _add_detect(p: argparse.ArgumentParser) -> None:
     p.add_argument("--extrinsic", default=None,
                    help='sensor-to-vehicle: "x,y,z,roll,pitch,yaw" (metres, radians) or a path to a 4x4 '
                    "text or .npy file (default: the recording's /tf_static, else --sensor-height)")
-    p.add_argument("--sensor-height", type=float, default=None,
+    p.add_argument("--sensor-height", type=_number(float, -10.0, 10.0), default=None,
                    help="sensor height above the vehicle origin in metres, where no extrinsic is known")
     p.add_argument("--pose-file", default=None, help="KITTI pose file for point cloud files and folders")
-    p.add_argument("--score-threshold", type=float, default=None,
+    p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
-    p.add_argument("--nms-iou", type=float, default=None, help="per-class rotated-BEV NMS at this IoU "
+    p.add_argument("--nms-iou", type=IOU, default=None, help="per-class rotated-BEV NMS at this IoU "
                    "(default: off)")
     p.add_argument("--spin", action="store_true", help="let onnxruntime's idle threads spin-wait instead of "
                    "sleeping: faster on a CPU with nothing else to do, slower when other work shares it")
@@ -201,18 +245,33 @@ def _run_inspect(args: argparse.Namespace) -> int:
 def _add_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0-4",
                    help="validation seeds: a range or list such as 0-4 or 0,3,7-8 (default 0-4; < 1000000)")
-    p.add_argument("--frames", type=int, default=50, help="frames per sequence (default 50)")
-    p.add_argument("--score-threshold", type=float, default=None,
+    p.add_argument("--frames", type=COUNT, default=50, help="frames per sequence (default 50)")
+    p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
-    p.add_argument("--out", default=None, help="also write the JSON results to this file")
+    p.add_argument("--out", default=None, type=_output_file, help="also write the JSON results to this file")
+    p.add_argument("--checkpoint", default=None,
+                   help="evaluate a training checkpoint (last.pt) in PyTorch instead of a model file "
+                   "(train extra)")
     _add_model(p, "print the full results and settings")
+
+
+def _checkpoint_backend(path: str, threads: int):
+    """The PyTorch reference of a checkpoint as a Detector backend (train extra)."""
+    _train_extra("eval --checkpoint")
+    import torch
+    from lef_model.backend import TorchBackend
+    from lef_model.checkpoint import load_checkpoint
+
+    torch.set_num_threads(threads)
+    return TorchBackend(load_checkpoint(path)[0])
 
 
 def _run_eval(args: argparse.Namespace) -> int:
     from .evaluation import evaluate_model, parse_seeds, write_json
     from .metrics import format_table
 
-    report = evaluate_model(args.model, parse_seeds(args.seeds), args.frames, args.threads,
+    model = args.model if args.checkpoint is None else _checkpoint_backend(args.checkpoint, args.threads)
+    report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
                             score_threshold=args.score_threshold)
     if args.out:
         write_json(args.out, report)
@@ -228,9 +287,34 @@ def _run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_diagnose(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", default=None,
+                   help="the checkpoint to diagnose (default: the shipped lef_model/weights/lef.pt)")
+    p.add_argument("--seeds", default="0-3", help="validation seeds (default 0-3)")
+    p.add_argument("--frames", type=COUNT, default=20, help="frames per sequence (default 20)")
+    p.add_argument("--threads", type=COUNT, default=2, help="torch threads (default 2)")
+    p.add_argument("--out", default=None, type=_output_file, help="also write the JSON report to this file")
+
+
+def _run_diagnose(args: argparse.Namespace) -> int:
+    _train_extra("diagnose")
+    from lef_model.checkpoint import SHIPPED, load_checkpoint
+    from lef_model.diagnose import diagnose, format_report
+
+    from .evaluation import parse_seeds, write_json
+
+    path = args.checkpoint or str(SHIPPED)
+    report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads)
+    report["settings"]["checkpoint"] = path
+    if args.out:
+        write_json(args.out, report)
+    print(format_report(report))
+    return 0
+
+
 def _add_bench(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", type=int, default=30, help="timed frames (default 30)")
-    p.add_argument("--warmup", type=int, default=5, help="untimed frames before them (default 5)")
+    p.add_argument("--frames", type=COUNT, default=30, help="timed frames (default 30)")
+    p.add_argument("--warmup", type=_number(int, 0), default=5, help="untimed frames before them (default 5)")
     p.add_argument("--real", default=None, help="also time a real recording (anything `lef detect` reads), "
                    "reading and decoding included")
     p.add_argument("--stacking", action="store_true",
@@ -283,6 +367,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
                _add_detect, _run_detect),
     "inspect": ("show a model file's contract and metadata", _add_inspect, _run_inspect),
     "eval": ("Waymo-style AP/APH of a model on simulated validation sequences", _add_eval, _run_eval),
+    "diagnose": ("which stage loses the objects: swap test, centre cells, centre error (train extra)",
+                 _add_diagnose, _run_diagnose),
     "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",
               _add_bench, _run_bench),
 }
@@ -303,6 +389,10 @@ def main(argv: list[str] | None = None) -> int:
         return run(args)
     except LefError as exc:
         print(f"lef {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output that cannot be written, a folder in the way: one line, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lef {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
 
 

@@ -18,6 +18,8 @@ outputs
   labels            (M,)      int32    index into class_names
   box_valid         (M,)      bool
   next_history_*    the next state, same layout as the history inputs
+  diffusion_overflow (1,)     int32    empty cells around the foreground that voxel diffusion wanted but its
+                                       capacity left out (0: none, or a model without diffusion)
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-CONTRACT_VERSION = "1"
+CONTRACT_VERSION = "2"  # 2: the diffusion_overflow output
 
 POINTS = "points"
 NUM_POINTS = "num_points"
@@ -47,11 +49,12 @@ BOX_VALID = "box_valid"
 NEXT_HISTORY_FEATURES = "next_history_features"
 NEXT_HISTORY_COORDS = "next_history_coords"
 NEXT_HISTORY_VALID = "next_history_valid"
+DIFFUSION_OVERFLOW = "diffusion_overflow"
 
 INPUT_NAMES = (POINTS, NUM_POINTS, PILLAR_COORDS, HISTORY_FEATURES, HISTORY_COORDS, HISTORY_VALID,
                PREV_FROM_CUR, DT)
 OUTPUT_NAMES = (BOXES, SCORES, LABELS, BOX_VALID, NEXT_HISTORY_FEATURES, NEXT_HISTORY_COORDS,
-                NEXT_HISTORY_VALID)
+                NEXT_HISTORY_VALID, DIFFUSION_OVERFLOW)
 # The state fed back: output name -> input name.
 STATE_FEEDBACK = {
     NEXT_HISTORY_FEATURES: HISTORY_FEATURES,
@@ -147,6 +150,7 @@ class Grid:
             NEXT_HISTORY_FEATURES: ((k, d), np.dtype(np.float32)),
             NEXT_HISTORY_COORDS: ((k, 2), np.dtype(np.int32)),
             NEXT_HISTORY_VALID: ((k,), np.dtype(np.bool_)),
+            DIFFUSION_OVERFLOW: ((1,), np.dtype(np.int32)),
         }
 
     def empty_state(self) -> dict[str, np.ndarray]:

@@ -23,6 +23,7 @@ import numpy as np
 from .backend import Backend, OnnxBackend, tensor_mismatch
 from .contract import (
     CONTRACT_VERSION,
+    DIFFUSION_OVERFLOW,
     DT,
     POINT_FEATURES,
     PREV_FROM_CUR,
@@ -51,6 +52,7 @@ class Diagnostics:
     pillars: int  # pillars fed to the graph
     pillars_dropped: int  # non-empty pillars beyond the capacity P
     history_size: int  # valid history tokens fed in
+    diffusion_overflow: int  # cells voxel diffusion wanted beyond its capacity (left without a token)
     reset: bool  # the history was emptied for this frame
     reset_reason: str | None
     intensity_scale_applied: float | None  # the intensity was divided by this, or None
@@ -411,13 +413,14 @@ class Detector:
                             "pillar_overflow": pillars.dropped_pillar_overflow},
             pillars=pillars.num_pillars, pillars_dropped=pillars.pillars_dropped,
             history_size=int(history[HISTORY_INPUTS[2]].sum()),
+            diffusion_overflow=int(outputs[DIFFUSION_OVERFLOW][0]),
             reset=reason is not None, reset_reason=reason,
             intensity_scale_applied=prepared.intensity_scale_applied,
             dtype_converted=prepared.dtype_converted, columns_ignored=prepared.columns_ignored,
             latency_ms={"voxelize": 1e3 * (voxelized - start), "graph": 1e3 * (graph_done - voxelized),
                         "postprocess": 1e3 * (done - graph_done), "total": 1e3 * (done - start)},
             warnings=_warnings(prepared, pillars.dropped_nonfinite, pillars.pillars_dropped, reason,
-                               self.grid))
+                               self.grid, int(outputs[DIFFUSION_OVERFLOW][0])))
         return Detections(boxes=boxes, scores=scores, labels=labels, class_names=self.grid.class_names,
                           diagnostics=diagnostics)
 
@@ -434,7 +437,7 @@ class Detector:
 
 
 def _warnings(prepared: PreparedPoints, nonfinite: int, pillars_dropped: int, reason: str | None,
-              grid: Grid) -> tuple[str, ...]:
+              grid: Grid, diffusion_overflow: int = 0) -> tuple[str, ...]:
     """Human-readable notes on whatever was unusual about a frame."""
     notes = []
     if prepared.dtype_converted:
@@ -446,6 +449,9 @@ def _warnings(prepared: PreparedPoints, nonfinite: int, pillars_dropped: int, re
         notes.append(f"{nonfinite} points with NaN or Inf dropped")
     if pillars_dropped:
         notes.append(f"{pillars_dropped} pillars beyond the capacity of {grid.max_pillars} dropped")
+    if diffusion_overflow:
+        notes.append(f"{diffusion_overflow} cells around the foreground beyond the diffusion capacity left "
+                     "without a token")
     if reason and reason != "first frame":
         notes.append(f"history reset: {reason}")
     return tuple(notes)

@@ -1,25 +1,31 @@
 """MCAP recordings (ROS2, ROS1, Foxglove protobuf) to vehicle-frame frames with poses.
 
-Reading streams the file record by record (no seeks, no summary needed), so a file cut while it was
-being written yields every message before the cut. `McapRecording` reads the file twice: once when
-opened (topics, /tf, /tf_static and odometry into a `TransformTree`), once per `frames()` pass (the
-clouds). Poses are looked up at each cloud's stamp, interpolated between the transform samples
-around it: linear in translation, slerp in rotation.
+Reading streams the file record by record (no summary needed), so a file cut while it was being
+written yields every message before the cut, and a corrupt chunk is skipped and reported (byte range,
+messages lost) while the chunks after it are read. The schemas and channels of the summary section,
+where the file has one, are read first, so a lost chunk that held them does not lose the messages of
+the others. `McapRecording` reads the file twice: once when opened (topics, /tf, /tf_static and
+odometry into a `TransformTree`), once per `frames()` pass (the clouds). Poses are looked up at each
+cloud's stamp, interpolated between the transform samples around it: linear in translation, slerp in
+rotation.
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.reader import FOOTER_SIZE
+from mcap.records import Channel, Chunk, Footer, Message, MessageIndex, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
@@ -56,41 +62,96 @@ FOXGLOVE_TYPES = {1: "u1", 2: "i1", 3: "u2", 4: "i2", 5: "u4", 6: "i4", 7: "f4",
 
 
 class Skipped(NamedTuple):
-    """A stretch of the file that could not be read (a corrupt chunk); reading goes on after it."""
+    """Messages that could not be read (a corrupt chunk, an unknown channel); reading goes on after them."""
 
     reason: str
+    count: int = 1  # messages lost (1 where unknown)
+    detail: str | None = None  # what was lost, for the report's warning
+    requested: int = 0  # of them, messages of the requested topics (known from a chunk's message index)
 
 
-def iter_records(path: Path) -> Iterator[Schema | Channel | Message | Skipped]:
+@dataclass
+class LostChunk:
+    """A chunk whose records cannot be unpacked: its CRC does not match, its compressed data is corrupt or
+    its compression unknown. The message index records that follow it count what it held."""
+
+    offset: int  # where the chunk record starts in the file
+    length: int  # bytes of the whole record, opcode and length included
+    error: str  # the exception's name
+    log_times: tuple[int, int] | None  # its first and last message log time (ns), where its header reads
+    messages: dict[int, int] | None = field(default_factory=dict)  # channel id -> messages; None: unknown
+
+    def count_index(self, body: bytes) -> None:
+        """Add the entries of one message index record after the chunk; an unreadable one makes the count
+        unknown."""
+        if self.messages is None:
+            return
+        try:
+            index = MessageIndex.read(ReadDataStream(BytesIO(body)))
+        except Exception:  # noqa: BLE001 - the damage reaches the index too
+            self.messages = None
+            return
+        self.messages[index.channel_id] = self.messages.get(index.channel_id, 0) + len(index.records)
+
+
+def iter_records(path: Path) -> Iterator[Schema | Channel | Message | LostChunk | Skipped]:
     """Schema, Channel and Message records of an MCAP file in file order, chunks unpacked, up to the footer.
 
     Streams (reads each record once, never seeks). Raises UnsupportedRecordingError (before the first
     record) when the file does not start with the MCAP magic, TruncatedRecordingError where the file
     ends before its footer: every record before the cut has been yielded by then. A chunk that cannot
     be unpacked (corrupt, unknown compression, or its uncompressed CRC does not match where the writer
-    stored one) is yielded as `Skipped`.
+    stored one) is yielded as a `LostChunk` once the message indexes after it are counted, and reading
+    goes on with the next record; a Schema, Channel or Message record that does not parse is `Skipped`.
     """
     with open(path, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise UnsupportedRecordingError(str(path), "not an MCAP file (bad magic)")
-        offset = len(MAGIC)
-        while True:
-            head = f.read(9)
-            if len(head) < 9:
-                raise TruncatedRecordingError(str(path), offset + len(head), "before the footer")
-            opcode, length = struct.unpack("<BQ", head)
-            body = f.read(length)
-            if len(body) < length:
-                where = f"inside a {_opcode_name(opcode)} record of {length} bytes starting at byte {offset}"
-                raise TruncatedRecordingError(str(path), offset + 9 + len(body), where)
-            offset += 9 + length
-            if opcode == Opcode.FOOTER:
-                tail = f.read(len(MAGIC))
-                if tail != MAGIC:
-                    raise TruncatedRecordingError(str(path), offset + len(tail), "inside the closing magic")
-                return
-            if opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK):
-                yield from _parse(opcode, body)
+        end = os.fstat(f.fileno()).st_size
+        lost: LostChunk | None = None
+        try:
+            for offset, opcode, body in _framed(f, path, len(MAGIC), end):
+                if lost is not None and opcode == Opcode.MESSAGE_INDEX:
+                    lost.count_index(body)
+                    continue
+                if lost is not None:
+                    yield lost
+                    lost = None
+                if opcode == Opcode.FOOTER:
+                    tail = f.read(len(MAGIC))
+                    if tail != MAGIC:
+                        after = offset + 9 + len(body) + len(tail)
+                        raise TruncatedRecordingError(str(path), after, "inside the closing magic")
+                    return
+                if opcode == Opcode.CHUNK:
+                    records = _unpack_chunk(offset, body)
+                    if isinstance(records, LostChunk):
+                        lost = records
+                    else:
+                        yield from records
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):
+                    yield _parse(opcode, body)
+            raise TruncatedRecordingError(str(path), end, "before the footer")
+        except TruncatedRecordingError:
+            if lost is not None:
+                yield lost
+            raise
+
+
+def _framed(f: BinaryIO, path: Path, offset: int, end: int) -> Iterator[tuple[int, int, bytes]]:
+    """(offset, opcode, body) of each record from `offset` (where f stands) up to byte `end`.
+
+    Raises TruncatedRecordingError where a record runs past `end`, before reading it.
+    """
+    while offset < end:
+        if end - offset < 9:
+            raise TruncatedRecordingError(str(path), end, "before the footer")
+        opcode, length = struct.unpack("<BQ", f.read(9))
+        if length > end - offset - 9:
+            where = f"inside a {_opcode_name(opcode)} record of {length} bytes starting at byte {offset}"
+            raise TruncatedRecordingError(str(path), end, where)
+        yield offset, opcode, f.read(length)
+        offset += 9 + length
 
 
 def _opcode_name(opcode: int) -> str:
@@ -100,19 +161,83 @@ def _opcode_name(opcode: int) -> str:
         return f"opcode {opcode}"
 
 
-def _parse(opcode: int, body: bytes) -> Iterator[Schema | Channel | Message | Skipped]:
+def _unpack_chunk(offset: int, body: bytes) -> list[Schema | Channel | Message] | LostChunk:
+    """The records of the chunk record at `offset`, or what is known of it where they do not unpack."""
+    try:
+        chunk = Chunk.read(ReadDataStream(BytesIO(body)))
+    except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct or mcap
+        return LostChunk(offset, 9 + len(body), type(error).__name__, None)
+    try:
+        return breakup_chunk(chunk, validate_crc=True)  # a flipped byte is caught
+    except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct, zstd, lz4 or mcap
+        times = (chunk.message_start_time, chunk.message_end_time)
+        return LostChunk(offset, 9 + len(body), type(error).__name__, times)
+
+
+def _parse(opcode: int, body: bytes) -> Schema | Channel | Message | Skipped:
+    """One Schema, Channel or Message record, or `Skipped` where its bytes do not parse."""
     stream = ReadDataStream(BytesIO(body))
     try:
         if opcode == Opcode.SCHEMA:
-            yield Schema.read(stream)
-        elif opcode == Opcode.CHANNEL:
-            yield Channel.read(stream)
-        elif opcode == Opcode.MESSAGE:
-            yield Message.read(stream, len(body))
-        else:
-            yield from breakup_chunk(Chunk.read(stream), validate_crc=True)  # a flipped byte is caught
-    except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct, zstd, lz4 or mcap; counted
-        yield Skipped(f"unreadable {Opcode(opcode).name.lower()} record ({type(error).__name__})")
+            return Schema.read(stream)
+        if opcode == Opcode.CHANNEL:
+            return Channel.read(stream)
+        return Message.read(stream, len(body))
+    except Exception as error:  # noqa: BLE001 - corrupt bytes fail in struct or mcap; counted
+        return Skipped(f"unreadable {Opcode(opcode).name.lower()} record ({type(error).__name__})")
+
+
+@dataclass
+class Definitions:
+    """Schemas and channels by id, as a file's summary section repeats them."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    problem: str | None = None  # why the section is not whole (damaged, out of the file); None where fine
+
+
+def read_summary(path: Path) -> Definitions:
+    """The schemas and channels of the summary section, read before the data, so that a corrupt chunk
+    which held a definition loses only its own messages, not those of the chunks after it.
+
+    Empty where the file has no summary section, or no footer (cut short: streaming reports that). Where
+    the section fails its CRC or a record in it does not read, what does read is kept and `problem` says
+    so; the definitions in intact chunks replace these as the stream meets them.
+    """
+    with open(path, "rb") as f:
+        footer_at = f.seek(0, os.SEEK_END) - FOOTER_SIZE - len(MAGIC)
+        if footer_at < len(MAGIC):
+            return Definitions()
+        f.seek(footer_at)
+        tail = f.read()
+        if tail[:9] != struct.pack("<BQ", Opcode.FOOTER, FOOTER_SIZE - 9) or tail[-len(MAGIC):] != MAGIC:
+            return Definitions()
+        footer = Footer.read(ReadDataStream(BytesIO(tail[9:])))
+        if footer.summary_start == 0:
+            return Definitions()
+        if not len(MAGIC) <= footer.summary_start <= footer_at:
+            return Definitions(problem=f"summary section not read: the footer places it at byte "
+                                       f"{footer.summary_start}, outside the file")
+        f.seek(footer.summary_start)
+        section = f.read(footer_at - footer.summary_start)
+    found, problems = Definitions(), []
+    if footer.summary_crc and zlib.crc32(tail[:FOOTER_SIZE - 4], zlib.crc32(section)) != footer.summary_crc:
+        problems.append("CRC mismatch")
+    try:
+        for _, opcode, body in _framed(BytesIO(section), path, footer.summary_start, footer_at):
+            record = _parse(opcode, body) if opcode in (Opcode.SCHEMA, Opcode.CHANNEL) else None
+            if isinstance(record, Skipped):
+                problems.append(record.reason)
+            elif isinstance(record, Schema):
+                found.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                found.channels[record.id] = record
+    except TruncatedRecordingError as error:
+        problems.append(f"it ends {error.where}")
+    if problems:
+        found.problem = (f"summary section damaged ({'; '.join(problems)}): its {len(found.schemas)} schemas "
+                         f"and {len(found.channels)} channels stand in for those of unreadable chunks")
+    return found
 
 
 class Decoders:
@@ -134,14 +259,15 @@ class Decoders:
         return decoder(data)
 
 
-def iter_messages(path: Path, topics: set[str] | None,
+def iter_messages(path: Path, topics: set[str] | None, summary: Definitions,
                   ) -> Iterator[tuple[Channel, Schema | None, Message] | Skipped]:
     """(channel, schema, message) of the given topics (all where None) in file order, or `Skipped`.
 
-    Raises as `iter_records` does.
+    Schemas and channels start as the summary's; those the stream meets replace them. Raises as
+    `iter_records` does.
     """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+    schemas = dict(summary.schemas)
+    channels = dict(summary.channels)
     for record in iter_records(path):
         if isinstance(record, Schema):
             schemas[record.id] = record
@@ -153,8 +279,29 @@ def iter_messages(path: Path, topics: set[str] | None,
                 yield Skipped(f"message on unknown channel {record.channel_id}")
             elif topics is None or channel.topic in topics:
                 yield channel, schemas.get(channel.schema_id), record
+        elif isinstance(record, LostChunk):
+            yield _lost(record, channels, topics)
         else:
             yield record
+
+
+def _lost(chunk: LostChunk, channels: dict[int, Channel], topics: set[str] | None) -> Skipped:
+    """What a lost chunk held: its byte range and log times, and its messages by topic where its message
+    indexes tell."""
+    reason = f"unreadable chunk of {chunk.length} bytes at byte {chunk.offset} ({chunk.error})"
+    times = ("" if chunk.log_times is None
+             else f", log times {chunk.log_times[0] * 1e-9:.3f} to {chunk.log_times[1] * 1e-9:.3f} s")
+    if not chunk.messages:
+        return Skipped(reason, detail=f"its messages are unknown (no readable message index){times}")
+
+    def topic(channel_id: int) -> str:
+        return channels[channel_id].topic if channel_id in channels else f"channel {channel_id}"
+
+    lost = sum(chunk.messages.values())
+    listed = ", ".join(f"{n} on {topic(i)}" for i, n in chunk.messages.items())
+    requested = sum(n for i, n in chunk.messages.items()
+                    if i in channels and (topics is None or topic(i) in topics))
+    return Skipped(reason, lost, f"{lost} messages lost ({listed}){times}", requested)
 
 
 def stamp_seconds(stamp: Any) -> float:
@@ -342,6 +489,9 @@ class McapRecording:
         self._opened = ReadReport()  # what opening skipped and warned; every frames() report starts from it
         if pose_file is not None:
             self._opened.warnings.append(f"pose_file {pose_file} ignored: MCAP poses come from the recording")
+        self._summary = read_summary(path)
+        if self._summary.problem is not None:
+            self._opened.warnings.append(self._summary.problem)
         topics, samples, damage = self._scan()
         self.topics = topics
         listing = {t: info.schema for t, info in topics.items()}
@@ -371,7 +521,7 @@ class McapRecording:
         unreadable: list[str] = []
         damage: list[str] = []
         try:
-            for item in iter_messages(self.path, None):
+            for item in iter_messages(self.path, None, self._summary):
                 if isinstance(item, Skipped):
                     unreadable.append(item.reason)  # counted again by the frames pass
                     continue
@@ -453,9 +603,10 @@ class McapRecording:
         decoders = Decoders()
         index, no_pose = -1, 0
         try:
-            for item in iter_messages(self.path, {self.points_topic}):
+            for item in iter_messages(self.path, {self.points_topic}, self._summary):
                 if isinstance(item, Skipped):
-                    report.skip(item.reason)
+                    report.skip(item.reason, item.detail, item.count)
+                    index += item.requested  # lost clouds leave a gap
                     continue
                 channel, schema, message = item
                 index += 1

@@ -47,11 +47,12 @@ class ReadReport:
     stopped_at: str | None = None  # why and where reading stopped early
     extrinsic_source: str = "identity"  # one of EXTRINSIC_SOURCES
 
-    def skip(self, reason: str, detail: str | None = None) -> None:
-        """Count one skipped item under its reason; the first of each reason with a detail also warns."""
+    def skip(self, reason: str, detail: str | None = None, count: int = 1) -> None:
+        """Count `count` skipped items (one by default) under their reason; the first of each reason with a
+        detail also warns."""
         if detail is not None and reason not in self.skipped:
             self.warnings.append(f"{reason}: {detail}")
-        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+        self.skipped[reason] = self.skipped.get(reason, 0) + count
 
 
 class Recording(Protocol):

@@ -1,0 +1,178 @@
+"""Which stage loses the vehicles: a swap test and the geometry of the token set (`lef diagnose`).
+
+The PyTorch model runs over simulated validation sequences in the runtime's own `Detector` loop (same
+input preparation, the state fed back). On every frame the dense token outputs are kept and compared
+with the training targets built on the same tokens:
+
+- the swap test: the graph's top-M selection run with the network's or the target's heatmap and the
+  network's or the target's box regression, each scored by `metrics.evaluate` (no IoU rescoring in the
+  swaps, so that each isolates one stage; the shipped score, rescored, is reported beside them);
+- how many LEVEL_1 objects have a token on their centre cell, among the filled pillars and after
+  voxel diffusion;
+- the decoded centre error of the supervised tokens, by their distance from the object's centre.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from lef_runtime import contract as c
+from lef_runtime.detector import Detector
+from lef_runtime.evaluation import ground_truth_of
+from lef_runtime.metrics import LEVEL_1_MIN_POINTS, evaluate
+from lef_runtime.postprocess import nms_bev
+from lef_runtime.sim import SimConfig, iter_sequence
+from tqdm import tqdm
+
+from .backend import TorchBackend
+from .heads import decode_boxes, top_boxes
+from .model import LEF
+from .sparse import cell_ids, index_map
+from .targets import build_targets, token_centres
+
+VARIANTS = ("network", "network_nms", "net_heat_net_box", "net_heat_target_box", "target_heat_net_box",
+            "target_heat_target_box")
+DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of the centre-error table
+NMS_IOU = 0.1
+
+
+class _Recorder(TorchBackend):
+    """A TorchBackend that also keeps the dense outputs and the inputs of the last step."""
+
+    @torch.inference_mode()
+    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.inputs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in inputs.items()}
+        self.dense = self.model(self.inputs, dense=True)
+        return {k: self.dense[k].numpy() for k in c.OUTPUT_NAMES}
+
+
+def _logit(p: torch.Tensor) -> torch.Tensor:
+    return torch.logit(p.clamp(1e-4, 1 - 1e-4))
+
+
+def _selected(model: LEF, out: dict, heat: torch.Tensor, reg: torch.Tensor, rescore: bool) -> dict:
+    cfg, g = model.cfg, model.cfg.grid
+    coords, valid = out["token_coords"], out["token_valid"]
+    index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
+    iou = out["iou_logits"]
+    boxes, scores, labels, keep = top_boxes(
+        g, heat, lambda t: reg[t], coords, valid, index, cfg.min_box_score,
+        (lambda t: iou[t]) if rescore and iou is not None else None, cfg.iou_alpha)
+    keep = keep.numpy()
+    return {"boxes": boxes.numpy()[keep], "scores": scores.numpy()[keep], "labels": labels.numpy()[keep]}
+
+
+def _centre_cells(grid: c.Grid, boxes: np.ndarray) -> np.ndarray:
+    return np.stack([np.floor((boxes[:, 1] - grid.y_min) / grid.voxel_size),
+                     np.floor((boxes[:, 0] - grid.x_min) / grid.voxel_size)], axis=1).astype(np.int64)
+
+
+def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) -> dict:
+    """The swap test, the centre-cell coverage and the centre error by distance, per class. JSON-ready."""
+    torch.set_num_threads(threads)
+    g = model.cfg.grid
+    recorder = _Recorder(model)
+    detector = Detector(recorder, score_threshold=model.cfg.min_box_score)
+    names = g.class_names
+    truth, predicted = [], {v: [] for v in VARIANTS}
+    covered = {name: {"objects": 0, "pillars": 0, "tokens": 0} for name in names}
+    errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
+    for seed in tqdm(seeds, desc="sequences", unit="seq"):
+        detector.reset()
+        for frame in tqdm(iter_sequence(seed, frames, SimConfig()), total=frames, desc=f"seed {seed}",
+                          leave=False, unit="frame"):
+            detector.step(frame.points, frame.pose, frame.timestamp)
+            gt = ground_truth_of(frame, g)
+            truth.append(gt)
+            out = recorder.dense
+            boxes, labels = torch.from_numpy(gt["boxes"]).float(), torch.from_numpy(gt["labels"]).long()
+            targets = build_targets(g, out["token_coords"], out["token_valid"], boxes, labels,
+                                    model.cfg.center_sigma_min)
+            heat, reg = out["heat_logits"], out["regression"]
+            target_heat = _logit(targets.heatmap)
+            shipped = _selected(model, out, heat, reg, rescore=True)
+            predicted["network"].append(shipped)
+            order = nms_bev(shipped["boxes"], shipped["scores"], shipped["labels"], NMS_IOU)
+            predicted["network_nms"].append({k: v[order] for k, v in shipped.items()})
+            for variant, h, r in (("net_heat_net_box", heat, reg),
+                                  ("net_heat_target_box", heat, targets.regression),
+                                  ("target_heat_net_box", target_heat, reg),
+                                  ("target_heat_target_box", target_heat, targets.regression)):
+                predicted[variant].append(_selected(model, out, h, r, rescore=False))
+            _coverage(g, recorder.inputs, out, gt, covered)
+            _centre_errors(g, out, targets, labels, errors)
+    report = {"settings": {"seeds": list(seeds), "frames": frames, "min_box_score": model.cfg.min_box_score,
+                           "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
+              "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {}}
+    for variant, preds in predicted.items():
+        results = evaluate(truth, preds)["classes"]
+        report["swap"][variant] = {n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"],
+                                       "ap_bev": results[n]["LEVEL_1"]["ap_bev"],
+                                       "num_gt": results[n]["LEVEL_1"]["num_gt"]} for n in names}
+    for name in names:
+        cov = covered[name]
+        report["centre_cell_has_token"][name] = {
+            "objects": cov["objects"], "filled_pillars": cov["pillars"] / max(cov["objects"], 1),
+            "after_diffusion": cov["tokens"] / max(cov["objects"], 1)}
+        pairs = np.array(errors[name]).reshape(-1, 2)
+        bins = np.digitize(pairs[:, 0], DISTANCE_EDGES)
+        report["centre_error_by_distance"][name] = [
+            {"tokens": int((bins == b).sum()),
+             "median_m": float(np.median(pairs[bins == b, 1])) if (bins == b).any() else None}
+            for b in range(len(DISTANCE_EDGES) + 1)]
+    return report
+
+
+def _coverage(g: c.Grid, inputs: dict, out: dict, gt: dict, covered: dict) -> None:
+    level_1 = gt["num_points"] >= LEVEL_1_MIN_POINTS
+    if not level_1.any():
+        return
+    cells = _centre_cells(g, gt["boxes"][level_1])
+    filled = inputs[c.NUM_POINTS].numpy() > 0
+    pillars = set(map(tuple, inputs[c.PILLAR_COORDS].numpy()[filled].astype(np.int64).tolist()))
+    valid = out["token_valid"].numpy()
+    tokens = set(map(tuple, out["token_coords"].numpy()[valid].tolist()))
+    for cell, label in zip(map(tuple, cells.tolist()), gt["labels"][level_1], strict=True):
+        entry = covered[g.class_names[int(label)]]
+        entry["objects"] += 1
+        entry["pillars"] += cell in pillars
+        entry["tokens"] += cell in tokens
+
+
+def _centre_errors(g: c.Grid, out: dict, targets, labels: torch.Tensor, errors: dict) -> None:
+    rows = torch.nonzero(targets.regression_weight > 0)[:, 0]
+    if len(rows) == 0:
+        return
+    coords = out["token_coords"][rows]
+    box = targets.boxes[targets.assigned[rows]]
+    decoded = decode_boxes(g, coords, out["regression"][rows])
+    distance = torch.linalg.norm(token_centres(g, coords) - box[:, :2], dim=1)
+    error = torch.linalg.norm(decoded[:, :2] - box[:, :2], dim=1)
+    label = labels[targets.assigned[rows]]
+    for k, name in enumerate(g.class_names):
+        pick = label == k
+        errors[name].extend(zip(distance[pick].tolist(), error[pick].tolist(), strict=True))
+
+
+def format_report(report: dict) -> str:
+    """The three tables as text."""
+    names = list(report["centre_cell_has_token"])
+    lines = ["LEVEL_1 3D AP (%) by variant (heatmap x box regression; 'network' = the graph's rescored "
+             "score)", f"{'variant':<24}" + "".join(f"{n:>12}" for n in names)]
+    for variant, per in report["swap"].items():
+        lines.append(f"{variant:<24}" + "".join(f"{100 * (per[n]['ap_3d'] or 0):>12.1f}" for n in names))
+    lines += ["", "LEVEL_1 objects whose centre cell has a token",
+              f"{'class':<12}{'objects':>8}{'pillars':>9}{'+diffusion':>12}"]
+    for name, cov in report["centre_cell_has_token"].items():
+        lines.append(f"{name:<12}{cov['objects']:>8}{100 * cov['filled_pillars']:>8.0f}%"
+                     f"{100 * cov['after_diffusion']:>11.0f}%")
+    edges = report["settings"]["distance_edges_m"]
+    heads = [f"<{edges[0]}", *(f"{a}-{b}" for a, b in zip(edges, edges[1:], strict=False)), f">{edges[-1]}"]
+    lines += ["", "median decoded centre error (m) of supervised tokens, by distance from the centre (m)",
+              f"{'class':<12}" + "".join(f"{h:>10}" for h in heads)]
+    for name, bins in report["centre_error_by_distance"].items():
+        cells = ("-" if b["median_m"] is None else f"{b['median_m']:.2f}" for b in bins)
+        lines.append(f"{name:<12}" + "".join(f"{cell:>10}" for cell in cells))
+    return "\n".join(lines)
