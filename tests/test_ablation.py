@@ -18,7 +18,7 @@ SMALL_MODEL = {"grid": {k: getattr(SMALL_GRID, k) for k in GRID_KEYS}, "d_model"
                "pfn_dim": 16, "set_size": 16, "coarse_capacity": [128, 64, 32], "time_dim": 8}
 TINY_TRAIN = {"steps": 2, "accumulate": 1, "warmup": 1, "frames_per_sequence": 6, "samples_per_sequence": 3,
               "history_window": 3, "crop": 3.2, "crop_pillars": 128, "crop_history": 32,
-              "crop_coarse": [64, 32], "threads": 1, "checkpoint_every": 1}
+              "crop_coarse": [64, 32, 16], "threads": 1, "checkpoint_every": 1}
 COLUMNS = ["overall", "large", "medium", "small", "speed", "history", "tokens", "large@lenient",
            "history@lenient"]
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 from lef_model.checkpoint import load_checkpoint
 from lef_model.data import SequenceSampler, frame_drop
-from lef_model.train import TrainConfig, train
+from lef_model.train import TrainConfig, learning_rate, train
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import relative_pose
@@ -22,7 +22,7 @@ from model_fixtures import small_config
 def _tiny_train_config(steps: int) -> TrainConfig:
     return TrainConfig(model=small_config(), steps=steps, accumulate=1, warmup=1, frames_per_sequence=6,
                        samples_per_sequence=3, history_window=3, crop=3.2, crop_pillars=128, crop_history=32,
-                       crop_coarse=(64, 32), threads=1, checkpoint_every=1)
+                       crop_coarse=(64, 32, 16), threads=1, checkpoint_every=1)
 
 
 def test_frame_drop_draws_a_random_number_of_earlier_frames_not_necessarily_adjacent():
@@ -89,3 +89,27 @@ def test_the_device_path_trains_on_the_named_device_and_cuda_without_a_gpu_is_a_
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="device"):
             train(replace(_tiny_train_config(1), device="cuda"), tmp_path / "cuda")
+
+
+def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_chosen_alpha(tmp_path):
+    from lef_model.checkpoint import ship
+
+    train(_tiny_train_config(1), tmp_path)
+    ship(tmp_path / "last.pt", tmp_path / "shipped.pt", (0.2, 0.4, 0.6))
+    trained, _ = load_checkpoint(tmp_path / "last.pt")
+    shipped, ckpt = load_checkpoint(tmp_path / "shipped.pt")
+    assert "optimizer" not in ckpt and ckpt["step"] == 1
+    assert shipped.cfg.iou_alpha == (0.2, 0.4, 0.6) and trained.cfg.iou_alpha != (0.2, 0.4, 0.6)
+    for (name, a), b in zip(trained.state_dict().items(), shipped.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+
+
+def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):
+    """--stop-step 2 of a 4-step schedule: the checkpoint is at step 2 and its learning rate is the
+    4-step schedule's, not a 2-step one's."""
+    train(replace(_tiny_train_config(4), stop_step=2), tmp_path)
+    _, ckpt = load_checkpoint(tmp_path / "last.pt")
+    assert ckpt["step"] == 2
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2]
+    assert log[-1]["lr"] == learning_rate(_tiny_train_config(4), 1)

@@ -51,14 +51,17 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
     return model.eval(), ckpt
 
 
-def ship(path: str | Path, out: str | Path) -> None:
-    """Write the weights of a training checkpoint without its optimiser state: the file that ships."""
+def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None = None) -> None:
+    """Write the weights of a training checkpoint without its optimiser state: the file that ships.
+    iou_alpha replaces the score's IoU exponents (chosen after training on validation seeds)."""
     _, ckpt = load_checkpoint(path)
-    torch.save({key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt},
-               out)
+    shipped = {key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt}
+    if iou_alpha is not None:
+        shipped["model_config"] = {**shipped["model_config"], "iou_alpha": tuple(iou_alpha)}
+    torch.save(shipped, out)
 
 
-if __name__ == "__main__":  # python -m lef_model.checkpoint runs/lef/last.pt weights/lef.pt
+if __name__ == "__main__":  # python -m lef_model.checkpoint runs/lef/last.pt weights/lef.pt [0.5,0.5,0.5]
     import sys
 
-    ship(sys.argv[1], sys.argv[2])
+    ship(sys.argv[1], sys.argv[2], tuple(map(float, sys.argv[3].split(","))) if len(sys.argv) > 3 else None)

@@ -49,6 +49,7 @@ class TrainConfig:
     device: str = "cpu"  # "cuda": the model, its inputs and the losses on the GPU (targets built on the CPU)
     checkpoint_every: int = 50  # optimiser steps between checkpoints
     time_budget_min: float = 0.0  # stop early (with a checkpoint) after this many minutes; 0 = no limit
+    stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
 
     @classmethod
     def from_dict(cls, values: dict) -> TrainConfig:
@@ -133,9 +134,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     grid = crop_cfg.grid
     full = cfg.model.grid
     start = time.monotonic()
-    bar = tqdm(total=cfg.steps, initial=step, disable=rank != 0, desc="train", unit="step")
+    last_step = min(cfg.steps, cfg.stop_step) if cfg.stop_step else cfg.steps
+    bar = tqdm(total=last_step, initial=step, disable=rank != 0, desc="train", unit="step")
     sampler, sampler_id = None, -1
-    while step < cfg.steps:
+    while step < last_step:
         opt.zero_grad(set_to_none=True)
         totals: dict[str, float] = {}
         for micro in range(cfg.accumulate):
@@ -176,7 +178,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
             with open(out_dir / "log.jsonl", "a") as log:
                 log.write(json.dumps({"step": step, "lr": lr, **totals,
                                       "elapsed_s": round(time.monotonic() - start, 1)}) + "\n")
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps or out_of_time:
+            if step % cfg.checkpoint_every == 0 or step == last_step or out_of_time:
                 save_checkpoint(ckpt_path, model, config=cfg.model, train_config=_as_dict(cfg),
                                 optimizer=opt.state_dict(), step=step)
         if out_of_time:

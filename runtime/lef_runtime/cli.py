@@ -69,6 +69,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--attention", default="self", choices=["self", "cross", "mix"],
                    help="the fusion's window attention keys: self, cross (history) or mix (default self)")
     p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
+    p.add_argument("--stop-step", type=COUNT, default=None,
+                   help="stop with a checkpoint after this step; the learning-rate schedule stays that of "
+                   "--steps (the shipped models: --stop-step 2000 of 2400)")
     p.add_argument("--time-budget-min", type=_number(float, 0.0), default=0.0,
                    help="stop with a checkpoint after this many minutes (0: run all steps)")
     p.add_argument("--seed", type=SEED, default=0,
@@ -89,6 +92,8 @@ def _run_train(args: argparse.Namespace) -> int:
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
+    if args.stop_step is not None:
+        cfg = replace(cfg, stop_step=args.stop_step)
     path = train(cfg, args.out_dir, resume=not args.no_resume)
     print(f"checkpoint: {path}")
     return 0
