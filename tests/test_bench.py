@@ -232,7 +232,8 @@ def test_int8_keeps_the_tiny_products_heads_and_joins_in_float_and_quantizes_the
 
     source = onnx.load(str(small_onnx))
     weights = {init.name: list(init.dims) for init in source.graph.initializer}
-    assert len(scoped_products(source, ("model.heads",))) == 6  # two layers in each of the three heads
+    # two layers in each of the four heads (seg, heatmap, box, IoU), the seg head run twice (diffusion seeds)
+    assert len(scoped_products(source, ("model.heads",))) == 10
     joins = scoped_products(source, ("model.backbone.down", "model.backbone.up"))
     assert len(joins) >= 4  # each stride's downsampling join and its top-down fusion
     small = small_products(source) + scoped_products(source)

@@ -113,3 +113,15 @@ def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):
     log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log] == [1, 2]
     assert log[-1]["lr"] == learning_rate(_tiny_train_config(4), 1)
+
+
+def test_lef_eval_scores_a_training_checkpoint_in_pytorch(tmp_path, capsys):
+    from lef_runtime.cli import main
+
+    train(_tiny_train_config(1), tmp_path)
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--checkpoint", str(tmp_path / "last.pt"), "--seeds", "0", "--frames", "2",
+                 "--threads", "1", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["settings"]["model"] == "TorchBackend" and report["settings"]["frames"] == 2
+    assert set(report["results"]["classes"]) == {"vehicle", "pedestrian", "cyclist"}

@@ -9,7 +9,9 @@ with the training targets built on the same tokens:
   swaps, so that each isolates one stage; the shipped score, rescored, is reported beside them);
 - how many LEVEL_1 objects have a token on their centre cell, among the filled pillars and after
   voxel diffusion;
-- the decoded centre error of the supervised tokens, by their distance from the object's centre.
+- the decoded centre error of the supervised tokens, by their distance from the object's centre;
+- at each object's centre token (the heatmap target's peak), the error of each part of the regressed box
+  and its 3D IoU, as it is and with the true centre put in: which part keeps a box under IoU 0.7.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import torch
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.evaluation import ground_truth_of
+from lef_runtime.iou import iou_3d
 from lef_runtime.metrics import LEVEL_1_MIN_POINTS, evaluate
 from lef_runtime.postprocess import nms_bev
 from lef_runtime.sim import SimConfig, iter_sequence
@@ -32,6 +35,8 @@ from .model import LEF
 from .sparse import cell_ids, index_map
 from .targets import build_targets, token_centres
 
+PART_NAMES = ("centre_m", "z_m", "log_length", "log_width", "log_height", "heading_deg", "iou_3d",
+              "iou_3d_true_centre")
 VARIANTS = ("network", "network_nms", "net_heat_net_box", "net_heat_target_box", "target_heat_net_box",
             "target_heat_target_box")
 DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of the centre-error table
@@ -79,6 +84,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
     truth, predicted = [], {v: [] for v in VARIANTS}
     covered = {name: {"objects": 0, "pillars": 0, "tokens": 0} for name in names}
     errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
+    parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
     for seed in tqdm(seeds, desc="sequences", unit="seq"):
         detector.reset()
         for frame in tqdm(iter_sequence(seed, frames, SimConfig()), total=frames, desc=f"seed {seed}",
@@ -103,15 +109,23 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
                 predicted[variant].append(_selected(model, out, h, r, rescore=False))
             _coverage(g, recorder.inputs, out, gt, covered)
             _centre_errors(g, out, targets, labels, errors)
+            _part_errors(g, out, targets, gt, parts)
     report = {"settings": {"seeds": list(seeds), "frames": frames, "min_box_score": model.cfg.min_box_score,
                            "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
-              "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {}}
+              "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {},
+              "at_the_centre_token": {}}
     for variant, preds in predicted.items():
         results = evaluate(truth, preds)["classes"]
         report["swap"][variant] = {n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"],
                                        "ap_bev": results[n]["LEVEL_1"]["ap_bev"],
                                        "num_gt": results[n]["LEVEL_1"]["num_gt"]} for n in names}
     for name in names:
+        rows = np.array(parts[name]).reshape(-1, len(PART_NAMES))
+        report["at_the_centre_token"][name] = {
+            "objects": len(rows), **{part: float(np.median(rows[:, i])) if len(rows) else None
+                                     for i, part in enumerate(PART_NAMES)},
+            "iou_3d_at_least_0.7": float((rows[:, -2] >= 0.7).mean()) if len(rows) else None,
+            "iou_3d_true_centre_at_least_0.7": float((rows[:, -1] >= 0.7).mean()) if len(rows) else None}
         cov = covered[name]
         report["centre_cell_has_token"][name] = {
             "objects": cov["objects"], "filled_pillars": cov["pillars"] / max(cov["objects"], 1),
@@ -156,6 +170,32 @@ def _centre_errors(g: c.Grid, out: dict, targets, labels: torch.Tensor, errors: 
         errors[name].extend(zip(distance[pick].tolist(), error[pick].tolist(), strict=True))
 
 
+def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict) -> None:
+    """Per LEVEL_1 object, at the token the heatmap target peaks on: the regressed box's errors."""
+    peaks = targets.heatmap.amax(dim=1) >= 1.0
+    rows = torch.nonzero(peaks)[:, 0]
+    if len(rows) == 0:
+        return
+    box = targets.boxes[targets.assigned[rows]]
+    keep = torch.from_numpy(gt["num_points"] >= LEVEL_1_MIN_POINTS)[targets.assigned[rows]]
+    rows, box = rows[keep], box[keep]
+    if len(rows) == 0:
+        return
+    label = torch.from_numpy(gt["labels"]).long()[targets.assigned[rows]]
+    pred = decode_boxes(g, out["token_coords"][rows], out["regression"][rows])
+    heading = torch.remainder(pred[:, 6] - box[:, 6] + np.pi / 2, np.pi) - np.pi / 2  # a flip keeps the IoU
+    centred = pred.clone()
+    centred[:, :2] = box[:, :2]
+    iou = iou_3d(pred.numpy(), box.numpy()).diagonal().copy()
+    iou_centred = iou_3d(centred.numpy(), box.numpy()).diagonal().copy()
+    values = torch.stack([torch.linalg.norm(pred[:, :2] - box[:, :2], dim=1), (pred[:, 2] - box[:, 2]).abs(),
+                          *(torch.log(pred[:, i] / box[:, i]).abs() for i in (3, 4, 5)),
+                          torch.rad2deg(heading.abs()), torch.from_numpy(iou).float(),
+                          torch.from_numpy(iou_centred).float()], dim=1)
+    for k, name in enumerate(g.class_names):
+        parts[name].extend(values[label == k].tolist())
+
+
 def format_report(report: dict) -> str:
     """The three tables as text."""
     names = list(report["centre_cell_has_token"])
@@ -175,4 +215,15 @@ def format_report(report: dict) -> str:
     for name, bins in report["centre_error_by_distance"].items():
         cells = ("-" if b["median_m"] is None else f"{b['median_m']:.2f}" for b in bins)
         lines.append(f"{name:<12}" + "".join(f"{cell:>10}" for cell in cells))
+    lines += ["", "at each LEVEL_1 object's centre token: median error of each part of the box, and the "
+              "share of boxes at 3D IoU >= 0.7 (as regressed / with the true centre)",
+              f"{'class':<12}{'objects':>8}{'centre m':>9}{'z m':>6}{'|log l|':>8}{'|log w|':>8}"
+              f"{'|log h|':>8}{'head deg':>9}{'IoU':>6}{'>=0.7':>7}{'centred':>8}"]
+    for name, r in report["at_the_centre_token"].items():
+        if not r["objects"]:
+            continue
+        lines.append(f"{name:<12}{r['objects']:>8}{r['centre_m']:>9.2f}{r['z_m']:>6.2f}{r['log_length']:>8.3f}"
+                     f"{r['log_width']:>8.3f}{r['log_height']:>8.3f}{r['heading_deg']:>9.1f}{r['iou_3d']:>6.2f}"
+                     f"{100 * r['iou_3d_at_least_0.7']:>6.0f}%"
+                     f"{100 * r['iou_3d_true_centre_at_least_0.7']:>7.0f}%")
     return "\n".join(lines)

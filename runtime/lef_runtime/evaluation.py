@@ -190,14 +190,16 @@ def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAU
                    threads: int = 2, *, score_threshold: float | None = None) -> dict:
     """Run the model over the simulated validation sequences `seeds` of `frames` frames each and score it.
 
-    model: a .onnx path, or None for the bundled model; score_threshold overrides the model's default.
+    model: a .onnx path, None for the bundled model, or a backend (`lef eval --checkpoint`: the PyTorch
+    reference); score_threshold overrides the model's default.
     Returns {"settings": {...}, "results": metrics.evaluate(...) over every frame of every sequence,
     "sequences": [{"seed", **frame_stats}]}, JSON-ready.
     """
     seeds = check_seeds(seeds)
     if frames < 1:
         raise InputError("frames", "at least 1", str(frames))
-    detector = Detector(model, threads=threads, score_threshold=score_threshold)
+    on_file = model is None or isinstance(model, (str, os.PathLike))  # else a backend, threads its own
+    detector = Detector(model, threads=threads if on_file else None, score_threshold=score_threshold)
     runs = [run_sequence(detector, seed, frames) for seed in tqdm(seeds, desc="sequences", unit="seq")]
     results = evaluate([g for run in runs for g in run.ground_truth],
                        [p for run in runs for p in run.predictions])

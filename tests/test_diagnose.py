@@ -1,0 +1,35 @@
+"""`lef diagnose`: the swap test and the token geometry on the shipped weights, a short sequence."""
+
+from __future__ import annotations
+
+import pytest
+from lef_model.checkpoint import SHIPPED, load_checkpoint
+from lef_model.diagnose import VARIANTS, diagnose, format_report
+
+
+@pytest.fixture(scope="module")
+def report() -> dict:
+    return diagnose(load_checkpoint(SHIPPED)[0], [0], 3, threads=1)
+
+
+def test_the_targets_through_the_graph_selection_find_almost_every_object(report):
+    """Target heatmap and target boxes must score near 100 %: the check that the swap test itself (targets,
+    selection, decode, evaluator) agrees, so that a low network figure means the network."""
+    for name in ("vehicle", "pedestrian"):
+        swap = report["swap"]["target_heat_target_box"][name]
+        assert swap["num_gt"] > 0
+        assert swap["ap_3d"] > 0.9, (name, swap)
+    assert set(report["swap"]) == set(VARIANTS)
+
+
+def test_diffusion_gives_more_centre_cells_a_token_than_the_pillars_alone(report):
+    cov = report["centre_cell_has_token"]["vehicle"]
+    assert cov["objects"] > 0
+    assert cov["after_diffusion"] > cov["filled_pillars"]
+
+
+def test_the_report_prints_every_table(report):
+    text = format_report(report)
+    for needle in ("net_heat_target_box", "centre cell has a token", "by distance from the centre",
+                   "centre token"):
+        assert needle in text
