@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 
 import torch
 from lef_model.checkpoint import load_checkpoint
-from lef_model.diagnose import NMS_IOU, _Recorder, _selected
+from lef_model.diagnose import NMS_IOU, Recorder, select_boxes
 from lef_runtime.detector import Detector
 from lef_runtime.evaluation import ground_truth_of, parse_seeds
 from lef_runtime.metrics import evaluate
@@ -37,7 +36,7 @@ def main() -> None:
     model, _ = load_checkpoint(args.checkpoint)
     if model.heads.iou is None:
         raise SystemExit(f"{args.checkpoint}: the model has no IoU head")
-    recorder = _Recorder(model)
+    recorder = Recorder(model)
     detector = Detector(recorder, score_threshold=model.cfg.min_box_score)
     classes = len(model.cfg.grid.class_names)
     truth, preds = [], {(a, nms): [] for a in ALPHAS for nms in (False, True)}
@@ -48,8 +47,7 @@ def main() -> None:
             truth.append(ground_truth_of(frame, model.cfg.grid))
             out = recorder.dense
             for a in ALPHAS:
-                model.cfg = replace(model.cfg, iou_alpha=(a,) * classes)
-                got = _selected(model, out, out["heat_logits"], out["regression"], rescore=True)
+                got = select_boxes(model, out, out["heat_logits"], out["regression"], True, (a,) * classes)
                 preds[(a, False)].append(got)
                 order = nms_bev(got["boxes"], got["scores"], got["labels"], NMS_IOU)
                 preds[(a, True)].append({k: v[order] for k, v in got.items()})

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 from lef_runtime.contract import ModelMetadata
 
+from .checkpoint import load_checkpoint
 from .model import LEF
 
 
@@ -23,3 +24,9 @@ class TorchBackend:
     def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out = self.model.step({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in inputs.items()})
         return {k: v.numpy() for k, v in out.items()}
+
+
+def checkpoint_backend(path: str, threads: int) -> TorchBackend:
+    """The PyTorch reference of a training checkpoint as a `Detector` backend, on `threads` threads."""
+    torch.set_num_threads(threads)
+    return TorchBackend(load_checkpoint(path)[0])

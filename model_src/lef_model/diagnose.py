@@ -32,7 +32,6 @@ from tqdm import tqdm
 from .backend import TorchBackend
 from .heads import decode_boxes, top_boxes
 from .model import LEF
-from .sparse import cell_ids, index_map
 from .targets import build_targets, token_centres
 
 PART_NAMES = ("centre_m", "z_m", "log_length", "log_width", "log_height", "heading_deg", "iou_3d",
@@ -43,7 +42,7 @@ DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of th
 NMS_IOU = 0.1
 
 
-class _Recorder(TorchBackend):
+class Recorder(TorchBackend):
     """A TorchBackend that also keeps the dense outputs and the inputs of the last step."""
 
     @torch.inference_mode()
@@ -57,14 +56,16 @@ def _logit(p: torch.Tensor) -> torch.Tensor:
     return torch.logit(p.clamp(1e-4, 1 - 1e-4))
 
 
-def _selected(model: LEF, out: dict, heat: torch.Tensor, reg: torch.Tensor, rescore: bool) -> dict:
+def select_boxes(model: LEF, out: dict, heat: torch.Tensor, reg: torch.Tensor, rescore: bool,
+                 alpha: tuple[float, ...] | None = None) -> dict:
+    """The graph's top-M selection on one frame's dense outputs with this heatmap and regression (and the
+    IoU rescoring at `alpha`, the model's by default): boxes, scores, labels above the validity floor."""
     cfg, g = model.cfg, model.cfg.grid
-    coords, valid = out["token_coords"], out["token_valid"]
-    index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
     iou = out["iou_logits"]
     boxes, scores, labels, keep = top_boxes(
-        g, heat, lambda t: reg[t], coords, valid, index, cfg.min_box_score,
-        (lambda t: iou[t]) if rescore and iou is not None else None, cfg.iou_alpha)
+        g, heat, lambda t: reg[t], out["token_coords"], out["token_valid"], out["token_index"],
+        cfg.min_box_score, (lambda t: iou[t]) if rescore and iou is not None else None,
+        cfg.iou_alpha if alpha is None else alpha)
     keep = keep.numpy()
     return {"boxes": boxes.numpy()[keep], "scores": scores.numpy()[keep], "labels": labels.numpy()[keep]}
 
@@ -78,7 +79,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
     """The swap test, the centre-cell coverage and the centre error by distance, per class. JSON-ready."""
     torch.set_num_threads(threads)
     g = model.cfg.grid
-    recorder = _Recorder(model)
+    recorder = Recorder(model)
     detector = Detector(recorder, score_threshold=model.cfg.min_box_score)
     names = g.class_names
     truth, predicted = [], {v: [] for v in VARIANTS}
@@ -98,7 +99,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
                                     model.cfg.center_sigma_min)
             heat, reg = out["heat_logits"], out["regression"]
             target_heat = _logit(targets.heatmap)
-            shipped = _selected(model, out, heat, reg, rescore=True)
+            shipped = select_boxes(model, out, heat, reg, rescore=True)
             predicted["network"].append(shipped)
             order = nms_bev(shipped["boxes"], shipped["scores"], shipped["labels"], NMS_IOU)
             predicted["network_nms"].append({k: v[order] for k, v in shipped.items()})
@@ -106,7 +107,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
                                   ("net_heat_target_box", heat, targets.regression),
                                   ("target_heat_net_box", target_heat, reg),
                                   ("target_heat_target_box", target_heat, targets.regression)):
-                predicted[variant].append(_selected(model, out, h, r, rescore=False))
+                predicted[variant].append(select_boxes(model, out, h, r, rescore=False))
             _coverage(g, recorder.inputs, out, gt, covered)
             _centre_errors(g, out, targets, labels, errors)
             _part_errors(g, out, targets, gt, parts)

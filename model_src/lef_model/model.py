@@ -126,7 +126,7 @@ class LEF(nn.Module):
             c.NEXT_HISTORY_FEATURES: feats, c.NEXT_HISTORY_COORDS: cells, c.NEXT_HISTORY_VALID: keep,
             c.DIFFUSION_OVERFLOW: (wanted - cfg.diffusion_capacity).clamp(min=0).to(torch.int32),
             "token_coords": coords, "token_valid": valid, "seg_logits": seg, "heat_logits": heat,
-            "regression": reg, "iou_logits": iou, "diffusion_wanted": wanted,
+            "regression": reg, "iou_logits": iou, "diffusion_wanted": wanted, "token_index": index,
         }
 
     def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:

@@ -30,7 +30,7 @@ TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; valida
 @dataclass(frozen=True)
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 2400  # optimiser steps (the shipped run: about 2.3 s each here, one thread per model)
+    steps: int = 2400  # schedule length (the shipped run stopped at 2000: 2.7 s a step here, one thread)
     accumulate: int = 2  # samples per optimiser step (per process)
     lr: float = 2e-3  # peak learning rate
     weight_decay: float = 0.01

@@ -260,22 +260,16 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
     _add_model(p, "print the full results and settings")
 
 
-def _checkpoint_backend(path: str, threads: int):
-    """The PyTorch reference of a checkpoint as a Detector backend (train extra)."""
-    _train_extra("eval --checkpoint")
-    import torch
-    from lef_model.backend import TorchBackend
-    from lef_model.checkpoint import load_checkpoint
-
-    torch.set_num_threads(threads)
-    return TorchBackend(load_checkpoint(path)[0])
-
-
 def _run_eval(args: argparse.Namespace) -> int:
     from .evaluation import evaluate_model, parse_seeds, write_json
     from .metrics import format_table
 
-    model = args.model if args.checkpoint is None else _checkpoint_backend(args.checkpoint, args.threads)
+    model = args.model
+    if args.checkpoint is not None:
+        _train_extra("eval --checkpoint")
+        from lef_model.backend import checkpoint_backend
+
+        model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
                             score_threshold=args.score_threshold)
     if args.out:
