@@ -13,7 +13,7 @@ import argparse
 import numpy as np
 from lef_runtime.detector import Detector
 from lef_runtime.iou import iou_3d
-from lef_runtime.sim import iter_sequence
+from lef_tools.sim import iter_sequence
 
 
 def main() -> None:

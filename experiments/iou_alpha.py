@@ -16,10 +16,10 @@ import torch
 from lef_model.checkpoint import load_checkpoint
 from lef_model.diagnose import NMS_IOU, Recorder, select_boxes
 from lef_runtime.detector import Detector
-from lef_runtime.evaluation import ground_truth_of, parse_seeds
-from lef_runtime.metrics import evaluate
 from lef_runtime.postprocess import nms_bev
-from lef_runtime.sim import SimConfig, iter_sequence
+from lef_tools.evaluation import ground_truth_of, parse_seeds
+from lef_tools.metrics import evaluate
+from lef_tools.sim import SimConfig, iter_sequence
 from tqdm import tqdm
 
 ALPHAS = (0.0, 0.25, 0.5, 0.75, 1.0)

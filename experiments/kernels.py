@@ -3,7 +3,7 @@ python experiments/kernels.py [--model MODEL.onnx] [--checkpoint lef.pt] [--fram
 
 Both run the same weights on the same inputs (onnxruntime with OnnxBackend's session options,
 `lef_runtime.backend.session_options`): the graph inputs of the standard bench sequence's frames
-(`lef_runtime.bench.standard_frames`), recorded from a Detector loop on the ONNX file. Each profiler
+(`lef_tools.bench.standard_frames`), recorded from a Detector loop on the ONNX file. Each profiler
 reports its own kernels' time (onnxruntime: node kernel time; PyTorch: self CPU time of each aten op),
 grouped into classes. Profilers inflate small operators, so the two whole-frame times and the
 single-kernel timings below the table are taken without a profiler, the two frameworks in turn.
@@ -24,8 +24,8 @@ import torch
 from lef_model.backend import TorchBackend
 from lef_model.checkpoint import load_checkpoint
 from lef_runtime.backend import OnnxBackend, session_options
-from lef_runtime.bench import RecordingBackend, standard_frames
 from lef_runtime.detector import BUNDLED_MODEL, Detector
+from lef_tools.bench import RecordingBackend, standard_frames
 from torch.profiler import ProfilerActivity, profile
 
 CLASSES = {  # class: (onnxruntime op types, aten ops)

@@ -17,8 +17,8 @@ import subprocess
 import sys
 
 import numpy as np
-from lef_runtime.bench import standard_frames
 from lef_runtime.detector import BUNDLED_MODEL, Detector
+from lef_tools.bench import standard_frames
 
 LOAD = "import numpy as np\na = np.ones((512, 512), np.float32)\nwhile True:\n    a @ a\n"
 SETTINGS = {"spinning": True, "sleeping": False}

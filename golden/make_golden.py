@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from lef_export.onnx_export import TOLERANCES as EXPORT_TOLERANCES
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -24,10 +25,9 @@ FRAMES = 20
 SIM = {"beams": 24, "azimuth_steps": 900}  # a sparser sensor than the default 64 x 2000
 WEIGHTS = ROOT / "model_src" / "lef_model" / "weights" / "lef.pt"
 MODEL = ROOT / "runtime" / "lef_runtime" / "models" / "lef.onnx"
-# bounds on lef_runtime.parity.output_differences per frame, and why
+# bounds on lef_tools.parity.output_differences per frame, and why (onnxruntime: the export gate's)
 TOLERANCES = {
-    "onnxruntime": {"boxes": 2e-3, "scores": 1e-4, "unmatched_box_score": 0.051, "history_features": 2e-3,
-                    "history_cells_differing": 4,
+    "onnxruntime": {**EXPORT_TOLERANCES,
                     "reason": "fp32 kernels of onnxruntime (fused layer norm, GELU, GEMM) reassociate sums; "
                               "near-equal scores may order or cross a threshold differently; the export "
                               "parity gate uses the same bounds"},
@@ -93,8 +93,8 @@ def main() -> None:
     from lef_model.checkpoint import load_checkpoint
     from lef_runtime import contract as c
     from lef_runtime.detector import Detector
-    from lef_runtime.sim import SimConfig, simulate_sequence
     from lef_runtime.voxelize import voxelize
+    from lef_tools.sim import SimConfig, simulate_sequence
 
     torch.set_num_threads(2)
     model, _ = load_checkpoint(WEIGHTS)

@@ -8,9 +8,9 @@ import sys
 
 import numpy as np
 import pytest
-from lef_runtime.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
-from lef_runtime.cli import main
-from lef_runtime.sim import SimConfig
+from lef_tools.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
+from lef_tools.cli import main
+from lef_tools.sim import SimConfig
 
 SMALL_SIM = SimConfig(beams=16, azimuth_steps=400)  # ~5k points a frame: the small model's grid is 12.8 m
 HISTORIES = (1, 2)
@@ -151,7 +151,7 @@ def test_variants_report_size_latency_and_the_eval_command_or_a_reason(report):
 def test_variant_ap_lines_give_each_class_and_its_change_against_fp32():
     """With --variants-ap the table prints each variant's LEVEL_1 3D AP in points and its change
     against fp32 (none for fp32 itself); a class without an AP prints a dash."""
-    from lef_runtime.bench import format_variants
+    from lef_tools.bench import format_variants
 
     def ap(vehicle, pedestrian):
         return {"vehicle": {"LEVEL_1": {"ap_3d": vehicle}}, "pedestrian": {"LEVEL_1": {"ap_3d": pedestrian}}}
@@ -199,7 +199,7 @@ def test_cli_bench_json_prints_one_document_with_the_machine(small_onnx, capsys)
 
 def test_real_recording_section_times_reading_first(small_onnx, tmp_path):
     """A folder of KITTI .bin clouds is read, and reading is the first timed stage."""
-    from lef_runtime.bench import real_loop
+    from lef_tools.bench import real_loop
 
     rng = np.random.default_rng(0)
     for i in range(3):
@@ -213,8 +213,8 @@ def test_real_recording_section_times_reading_first(small_onnx, tmp_path):
 def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
     """With torch unimportable, the bench module imports and its onnxruntime-only sections still run."""
     code = ("import sys; sys.modules['torch'] = None\n"
-            "from lef_runtime.bench import detector_loop, graph_macs, matmul_rate, standard_frames\n"
-            "from lef_runtime.sim import SimConfig\n"
+            "from lef_tools.bench import detector_loop, graph_macs, matmul_rate, standard_frames\n"
+            "from lef_tools.sim import SimConfig\n"
             "frames = standard_frames(2, config=SimConfig(beams=8, azimuth_steps=200))\n"
             f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,), keep_inputs=True)\n"
             f"macs = graph_macs({str(small_onnx)!r}, loop['graph_inputs'])\n"
@@ -228,7 +228,7 @@ def test_int8_keeps_the_tiny_products_heads_and_joins_in_float_and_quantizes_the
     """The pillar net's per-point product (inner side: the 4 point features), the heads' layers and the
     strided joins between scales stay float32 MatMul / Gemm; the wide products become quantized ones."""
     import onnx
-    from lef_runtime.bench import make_variants, scoped_products, small_products
+    from lef_export.variants import make_variants, scoped_products, small_products
 
     source = onnx.load(str(small_onnx))
     weights = {init.name: list(init.dims) for init in source.graph.initializer}

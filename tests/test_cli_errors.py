@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from lef_runtime.cli import main
 from lef_runtime.errors import ModelLoadError
+from lef_tools.cli import main
 
 MISSING = "/nonexistent-folder-for-lef-tests"
 BAD_ARGUMENTS = [
@@ -87,7 +87,7 @@ def test_lef_export_of_such_a_checkpoint_exits_2_with_one_line_and_runs_nothing(
     marker = tmp_path / "code-ran"
     evil = tmp_path / "evil.pt"
     torch.save({"model_config": {}, "model": {}, "payload": _RunsCode(marker)}, evil)
-    done = subprocess.run([sys.executable, "-m", "lef_runtime.cli", "export", str(evil), "-o",
+    done = subprocess.run([sys.executable, "-m", "lef_tools.cli", "export", str(evil), "-o",
                            str(tmp_path / "x.onnx")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2
     assert "Traceback" not in done.stderr and "evil.pt" in done.stderr

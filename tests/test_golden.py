@@ -13,8 +13,8 @@ import pytest
 from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend
 from lef_runtime.detector import Detector
-from lef_runtime.parity import output_differences
 from lef_runtime.voxelize import voxelize
+from lef_tools.parity import output_differences
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 sys.path.insert(0, str(GOLDEN))

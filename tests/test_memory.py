@@ -5,11 +5,11 @@ from __future__ import annotations
 import resource
 
 import pytest
-from lef_runtime.bench import standard_frames
 from lef_runtime.contract import Grid
 from lef_runtime.detector import prepare_points
 from lef_runtime.memory import keep_freed_memory
 from lef_runtime.voxelize import voxelize
+from lef_tools.bench import standard_frames
 
 
 def test_voxelizing_frame_after_frame_does_not_page_fault_once_memory_is_kept():

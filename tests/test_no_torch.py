@@ -1,4 +1,5 @@
-"""The runtime never needs torch: every module imports and the bundled model runs with torch blocked."""
+"""The runtime and the `lef` tools never need torch: every module imports and the bundled model runs with
+torch blocked."""
 
 from __future__ import annotations
 
@@ -8,16 +9,17 @@ import sys
 CODE = """
 import importlib, pkgutil, sys
 sys.modules["torch"] = None  # any `import torch` now raises ImportError
-import lef_runtime
-for module in pkgutil.walk_packages(lef_runtime.__path__, "lef_runtime."):
-    importlib.import_module(module.name)
+import lef_runtime, lef_tools
+for package in (lef_runtime, lef_tools):
+    for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+        importlib.import_module(module.name)
 from lef_runtime import Detector
-from lef_runtime.cli import main
-from lef_runtime.sim import SimConfig, iter_sequence
+from lef_tools.cli import main
+from lef_tools.sim import SimConfig, iter_sequence
 detector = Detector()
 for frame in iter_sequence(5, 2, SimConfig(beams=16, azimuth_steps=500)):
     detections = detector.step(frame.points, frame.pose, frame.timestamp)
-assert detections.diagnostics.history_size >= 0 and not detections.diagnostics.reset
+assert detections.diagnostics.history_size > 0 and not detections.diagnostics.reset
 assert main(["inspect", str(lef_runtime.detector.BUNDLED_MODEL)]) == 0
 assert main(["train", "x"]) == 2  # a clear error naming the train extra, not a traceback
 print("ok", sys.modules["torch"])
@@ -25,8 +27,9 @@ print("ok", sys.modules["torch"])
 
 
 def test_every_runtime_module_imports_and_the_bundled_model_runs_with_torch_blocked():
-    """With `torch` unimportable, all of lef_runtime imports, the Detector runs the bundled model over two
-    frames, `lef inspect` works and `lef train` refuses with a message instead of a traceback."""
+    """With `torch` unimportable, all of lef_runtime and lef_tools import, the Detector runs the bundled
+    model over two frames, `lef inspect` works and `lef train` refuses with a message instead of a
+    traceback."""
     done = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.strip().endswith("ok None")

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes, transform_points
-from lef_runtime.sim import Frame, SimConfig, iter_sequence, simulate_sequence
-from lef_runtime.sim_lidar import RayGrid
-from lef_runtime.sim_world import build_world, ego_body
+from lef_tools.sim import Frame, SimConfig, iter_sequence, simulate_sequence
+from lef_tools.sim_lidar import RayGrid
+from lef_tools.sim_world import build_world, ego_body
 from scipy.spatial import cKDTree
 
 FAST = SimConfig(azimuth_steps=500)  # a quarter of the rays: same world, coarser sweep

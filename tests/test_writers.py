@@ -8,7 +8,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from lef_runtime.bev import draw_bev
 from lef_runtime.errors import InputError, OutputError
 from lef_runtime.geometry import yaw_pose
 from lef_runtime.io.jsonl import JsonlWriter, frame_record
@@ -18,6 +17,7 @@ from lef_runtime.io.mcap_out import (
     quaternion_from_matrix,
     write_sequence_mcap,
 )
+from lef_tools.bev import draw_bev
 from matplotlib.image import imread
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory

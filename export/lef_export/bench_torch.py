@@ -1,5 +1,5 @@
 """The parts of `lef bench` that run PyTorch (eager timing of the reference, the random-weight stacking
-export). They live on the torch side, so the runtime package holds no torch code; `lef_runtime.bench`
+export). They live on the torch side, so the runtime package holds no torch code; `lef_tools.bench`
 imports them only for --torch and --stacking."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from lef_model.backend import TorchBackend
 from lef_model.checkpoint import load_checkpoint
 from lef_model.config import variant_config
 from lef_model.model import LEF
-from lef_runtime.bench import RawFrame, loop_stats
 from lef_runtime.detector import Detector
 from lef_runtime.errors import LefError
+from lef_tools.timing import RawFrame, loop_stats
 
 from lef_export.onnx_export import export_model
 

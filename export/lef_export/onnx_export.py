@@ -22,15 +22,15 @@ from lef_runtime import contract as c
 from lef_runtime.contract import ModelMetadata
 from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
-from lef_runtime.parity import output_differences
-from lef_runtime.sim import simulate_sequence
-from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
+from lef_tools.parity import output_differences
+from lef_tools.sim import simulate_sequence
+from lef_tools.stacking import stack_sweeps
 from onnxscript import optimizer
 
 OPSET = 20
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
-# Bounds on lef_runtime.parity.output_differences(onnxruntime, torch) per frame, and why:
+# Bounds on lef_tools.parity.output_differences(onnxruntime, torch) per frame, and why:
 TOLERANCES = {
     "boxes": 2e-3,  # metres/radians: float32 reassociation in fused kernels, box centres up to ~50 m
     "scores": 1e-4,  # sigmoid outputs in [0, 1]

@@ -28,11 +28,11 @@ import numpy as np
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
-from lef_runtime.evaluation import check_seeds, ground_truth_of, run_sequence
-from lef_runtime.metrics import SPEED_BUCKETS, evaluate
-from lef_runtime.sim import simulate_sequence
-from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
+from lef_tools.evaluation import check_seeds, ground_truth_of, run_sequence
+from lef_tools.metrics import SPEED_BUCKETS, evaluate
+from lef_tools.sim import simulate_sequence
+from lef_tools.stacking import stack_sweeps
 from tqdm import tqdm
 
 from .backend import TorchBackend

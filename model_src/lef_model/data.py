@@ -8,9 +8,9 @@ import numpy as np
 from lef_runtime import contract as c
 from lef_runtime.contract import Grid
 from lef_runtime.geometry import relative_pose, transform_boxes
-from lef_runtime.sim import SimConfig, simulate_sequence
-from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import voxelize
+from lef_tools.sim import SimConfig, simulate_sequence
+from lef_tools.stacking import stack_sweeps
 
 from .config import ModelConfig
 

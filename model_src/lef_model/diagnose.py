@@ -22,11 +22,11 @@ import numpy as np
 import torch
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
-from lef_runtime.evaluation import ground_truth_of
 from lef_runtime.iou import iou_3d
-from lef_runtime.metrics import LEVEL_1_MIN_POINTS, evaluate
 from lef_runtime.postprocess import nms_bev
-from lef_runtime.sim import SimConfig, iter_sequence
+from lef_tools.evaluation import ground_truth_of
+from lef_tools.metrics import LEVEL_1_MIN_POINTS, evaluate
+from lef_tools.sim import SimConfig, iter_sequence
 from tqdm import tqdm
 
 from .backend import TorchBackend

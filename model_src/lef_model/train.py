@@ -152,6 +152,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                        else fixed_history(target, cfg.max_history))
             centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
                       rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
+            if cfg.model.fusion == "none":  # the single-frame model ignores the history: skip its passes
+                indices = indices[-1:]
             out, last = unroll(net, sampler.passes(indices, centre), grid, device)
             targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),

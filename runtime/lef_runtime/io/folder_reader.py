@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import PointDataError, RecordingError, SideFileError, UnsupportedRecordingError
 from ..geometry import transform_points
 from .pointcloud2 import unpack_points
-from .readers import ReadReport, RecordedFrame, height_extrinsic
+from .recording import ReadReport, RecordedFrame, height_extrinsic
 
 FRAME_ID = "lidar"
 FRAME_PERIOD = 0.1  # seconds between frames where no timestamps.txt is given

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import OutputError
-from .mcap_out import as_boxes
+from .boxes import as_boxes
 
 
 def to_jsonable(value: Any, where: str = "record") -> Any:

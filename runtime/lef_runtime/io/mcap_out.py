@@ -34,11 +34,10 @@ from mcap_protobuf.writer import Writer
 
 from ..contract import CLASS_NAMES
 from ..errors import InputError, OutputError
+from .boxes import CLASS_COLORS, GROUND_TRUTH_COLOR, as_boxes
 
 # RGB in [0, 1] per class index (vehicle, pedestrian, cyclist); readable on dark and light backgrounds.
 # Ground truth is drawn in GROUND_TRUTH_COLOR, which no class uses.
-CLASS_COLORS = ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16), (1.0, 0.5, 0.05))
-GROUND_TRUTH_COLOR = (0.17, 0.63, 0.17)
 POINT_FIELDS = ("x", "y", "z", "intensity")  # float32 each, little-endian, 16-byte stride
 _NS_PER_S = 1_000_000_000
 
@@ -79,25 +78,6 @@ def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, f
 def _box_label(class_name: str, track_id: int | None, score: float | None) -> str:
     text = class_name if track_id is None else f"{class_name} #{track_id}"
     return text if score is None else f"{text} {score:.2f}"
-
-
-def as_boxes(boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray | None, track_ids: np.ndarray | None,
-             num_classes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Boxes as float64 (M, 7) (an empty input may have any shape), labels int64 (M,) in [0, num_classes),
-    scores float64 (M,) and track ids (M,) where given; InputError names the array that does not fit."""
-    boxes = np.asarray(boxes, dtype=np.float64)
-    boxes = boxes.reshape(0, 7) if boxes.size == 0 else boxes
-    if boxes.ndim != 2 or boxes.shape[1] != 7:
-        raise InputError("boxes", "shape (M, 7)", str(boxes.shape))
-    labels = np.asarray(labels, dtype=np.int64).reshape(-1)
-    scores = None if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
-    track_ids = None if track_ids is None else np.asarray(track_ids).reshape(-1)
-    for name, values in (("labels", labels), ("scores", scores), ("track_ids", track_ids)):
-        if values is not None and values.shape != (len(boxes),):
-            raise InputError(name, f"shape ({len(boxes)},) to match boxes", str(values.shape))
-    if len(labels) and (labels.min() < 0 or labels.max() >= num_classes):
-        raise InputError("labels", f"class indices in [0, {num_classes})", f"{labels.min()}..{labels.max()}")
-    return boxes, labels, scores, track_ids
 
 
 def _cube(box: np.ndarray, rgb: tuple[float, float, float], alpha: float) -> CubePrimitive:

@@ -41,7 +41,7 @@ from ..errors import (
 )
 from ..geometry import transform_points
 from .pointcloud2 import decode_pointcloud2, unpack_points
-from .readers import ReadReport, RecordedFrame, height_extrinsic
+from .recording import ReadReport, RecordedFrame, height_extrinsic
 
 MAGIC = b"\x89MCAP0\r\n"
 # Schema name -> what the reader does with its messages.

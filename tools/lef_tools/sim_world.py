@@ -12,13 +12,11 @@ in sensor range are removed, which leaves crossing traffic to pass when the ego 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-if TYPE_CHECKING:
-    from .sim import SimConfig
+from .sim_config import SimConfig
 
 VEHICLE, PEDESTRIAN, CYCLIST = 0, 1, 2
 EGO_BOX = (0.3, 0.0, 4.9, 2.0)  # ego footprint in its own frame: x centre, y centre, length, width

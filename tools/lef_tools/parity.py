@@ -7,8 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-
-from . import contract as c
+from lef_runtime import contract as c
 
 
 def box_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray]) -> dict[str, float]:

@@ -4,8 +4,7 @@ current vehicle frame, with a time-lag channel. Used by training and by the stac
 from __future__ import annotations
 
 import numpy as np
-
-from .geometry import relative_pose, transform_points
+from lef_runtime.geometry import relative_pose, transform_points
 
 
 def stack_sweeps(points: list[np.ndarray], poses: list[np.ndarray], timestamps: list[float]) -> np.ndarray:

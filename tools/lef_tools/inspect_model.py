@@ -13,8 +13,8 @@ import mmap
 import os
 from pathlib import Path
 
-from .backend import _ORT_DTYPES, OnnxBackend
-from .errors import ModelLoadError
+from lef_runtime.backend import _ORT_DTYPES, OnnxBackend
+from lef_runtime.errors import ModelLoadError
 
 # ModelProto field numbers (onnx.proto3) read by `read_onnx_header`.
 _IR_VERSION, _PRODUCER_NAME, _PRODUCER_VERSION, _OPSET_IMPORT = 1, 2, 3, 8

@@ -11,10 +11,13 @@ import os
 from pathlib import Path
 
 import numpy as np
+from lef_runtime.detector import Detections, Detector
+from lef_runtime.errors import OutputError
+from lef_runtime.io.boxes import GROUND_TRUTH_COLOR
+from lef_runtime.io.jsonl import JsonlWriter, frame_record
+from lef_runtime.io.mcap_out import McapWriter
 
-from .bev import draw_bev
-from .detector import Detections, Detector
-from .errors import OutputError
+from .bev import draw_bev, grid_extent
 from .evaluation import (
     ap_summary,
     detection_counts,
@@ -25,20 +28,12 @@ from .evaluation import (
     run_sequence,
     write_json,
 )
-from .io.jsonl import JsonlWriter, frame_record
-from .io.mcap_out import GROUND_TRUTH_COLOR, McapWriter
 from .metrics import evaluate
 from .sim import Frame, SimConfig
 
 DEFAULT_SEED = 7  # a validation seed (training uses seeds >= 1,000,000)
 DEFAULT_FRAMES = 40
 OUTPUT_NAMES = {"mcap": "demo.mcap", "jsonl": "detections.jsonl", "bev": "bev.png", "summary": "summary.json"}
-
-
-def grid_extent(detector: Detector) -> float:
-    """Half-width in metres of a square view that holds the model's whole grid."""
-    g = detector.grid
-    return float(max(abs(g.x_min), abs(g.x_max), abs(g.y_min), abs(g.y_max)))
 
 
 def run_demo(out_dir: str | os.PathLike = "lef-demo", *, seed: int = DEFAULT_SEED,
@@ -55,7 +50,7 @@ def run_demo(out_dir: str | os.PathLike = "lef-demo", *, seed: int = DEFAULT_SEE
     paths = {key: out / name for key, name in OUTPUT_NAMES.items()}
     detector = Detector(model, threads=threads)
     config = SimConfig()
-    extent = grid_extent(detector)
+    extent = grid_extent(detector.grid)
 
     with McapWriter(paths["mcap"]) as mcap, JsonlWriter(paths["jsonl"]) as jsonl:
         mcap.write_metadata("lef.demo", {"seed": seed, "frames": frames, "model": model_name(detector),

@@ -11,19 +11,24 @@ import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from lef_runtime.contract import CLASS_NAMES, Grid
+from lef_runtime.errors import InputError
+from lef_runtime.geometry import box_corners_bev
+from lef_runtime.io.boxes import CLASS_COLORS, GROUND_TRUTH_COLOR, as_boxes
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LinearSegmentedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from .contract import CLASS_NAMES
-from .errors import InputError
-from .geometry import box_corners_bev
-from .io.mcap_out import CLASS_COLORS, GROUND_TRUTH_COLOR, as_boxes
-
 Z_RANGE = (-2.0, 4.0)  # metres: the grey scale of point heights, light (low) to black (high)
 _HEIGHT_CMAP = LinearSegmentedColormap.from_list("lef_height", ["#d0d0d0", "#000000"])
+
+
+def grid_extent(grid: Grid) -> float:
+    """Half-width in metres of a square view that holds the model's whole grid."""
+    g = grid
+    return float(max(abs(g.x_min), abs(g.x_max), abs(g.y_min), abs(g.y_max)))
 
 
 def _outline(ax: Axes, boxes: np.ndarray, colors: list, linewidth: float, heading_tick: bool) -> None:

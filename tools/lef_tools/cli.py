@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import LefError
+from lef_runtime.errors import LefError
 
 
 def _number(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False):
@@ -145,9 +145,9 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
+    from lef_runtime.io.mcap_out import write_sequence_mcap
     from tqdm import tqdm
 
-    from .io.mcap_out import write_sequence_mcap
     from .sim import Sequence, SimConfig, iter_sequence
 
     config = SimConfig()
@@ -166,7 +166,7 @@ def _add_model(p: argparse.ArgumentParser, json_help: str = "print the result as
 
 
 def _print_json(value: object) -> None:
-    from .io.jsonl import to_jsonable
+    from lef_runtime.io.jsonl import to_jsonable
 
     print(json.dumps(to_jsonable(value), indent=2, allow_nan=False))
 

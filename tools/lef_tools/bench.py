@@ -33,15 +33,15 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from lef_runtime import contract as c
+from lef_runtime.backend import OnnxBackend
+from lef_runtime.detector import BUNDLED_MODEL, Detector
+from lef_runtime.errors import InputError, LefError
+from lef_runtime.voxelize import voxelize
 
-from . import contract as c
-from .backend import OnnxBackend
-from .detector import BUNDLED_MODEL, Detector, Diagnostics
-from .errors import InputError, LefError
-from .evaluation import percentiles
 from .sim import SimConfig, iter_sequence
 from .stacking import stack_sweeps
-from .voxelize import voxelize
+from .timing import RawFrame, loop_stats, stage_percentiles
 
 BENCH_SEED = 7  # the fixed simulated validation sequence (training uses seeds >= 1,000,000)
 HISTORIES = (3, 6, 9)  # frames of history at which LEF and point stacking are compared
@@ -51,18 +51,10 @@ _LEF_MODEL = importlib.util.find_spec("lef_model")  # located, not imported (it 
 BUNDLED_CHECKPOINT = (Path(_LEF_MODEL.origin).parent / "weights" / "lef.pt"
                       if _LEF_MODEL and _LEF_MODEL.origin else None)
 MATMUL_SIZE = 1024  # the reference matrix product: (n x n) @ (n x n) float32
-# ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
-FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
-INT8_MIN_ROWS = 16  # products whose constant weight has a shorter side stay float32 in the int8 variant
-# and the products of these modules (the heads, the strided joins between scales), see scoped_products
-INT8_FP32_SCOPES = ("model.heads", "model.backbone.down", "model.backbone.up")
 # `--variants-ap` scores every variant as the model card does: validation seeds 0-3, 40 frames each,
 # every box above the graph's 0.05 floor
 AP_SEEDS, AP_FRAMES, AP_SCORE_THRESHOLD = (0, 1, 2, 3), 40, 0.05
 REAL_TIME_MS = 100.0  # 10 Hz
-
-RawFrame = tuple[np.ndarray, np.ndarray | None, float]  # points, pose, timestamp
-
 
 # ---------------------------------------------------------------- helpers
 
@@ -116,36 +108,6 @@ def standard_frames(count: int, seed: int = BENCH_SEED, config: SimConfig | None
     return [(f.points, f.pose, f.timestamp) for f in iter_sequence(seed, count, config or SimConfig())]
 
 
-def _stages(samples: Sequence[dict[str, float]]) -> dict[str, dict[str, float | None]]:
-    """{stage: {"p50", "p90"}} over per-frame {stage: ms} samples."""
-    return {stage: percentiles([s[stage] for s in samples]) for stage in samples[0]} if samples else {}
-
-
-def loop_stats(diagnostics: Sequence[Diagnostics], read_ms: Sequence[float] | None = None) -> dict:
-    """Latency p50/p90 per stage (read first when given), frames per second, pillars and history tokens."""
-    samples = [dict(d.latency_ms) for d in diagnostics]
-    if read_ms is not None:
-        samples = [{"read": r, **s} for r, s in zip(read_ms, samples, strict=True)]
-    total_s = sum(d.latency_ms["total"] for d in diagnostics) / 1e3
-    pillars = float(np.mean([d.pillars for d in diagnostics]))
-    history = float(np.mean([d.history_size for d in diagnostics]))
-    stats = {
-        "frames": len(diagnostics),
-        "latency_ms": _stages(samples),
-        "fps": len(diagnostics) / total_s if total_s > 0 else None,  # timed frames / their Detector.step time
-        "points_per_frame": float(np.mean([d.points_in for d in diagnostics])),
-        "pillars_per_frame": pillars,
-        "pillars_dropped_per_frame": float(np.mean([d.pillars_dropped for d in diagnostics])),
-        "history_tokens_per_step": history,
-        "pillars_per_history_token": pillars / history if history else None,
-        "resets": sum(d.reset for d in diagnostics),
-    }
-    if read_ms is not None:
-        total_with_read = total_s + sum(read_ms) / 1e3
-        stats["fps_with_read"] = len(diagnostics) / total_with_read if total_with_read > 0 else None
-    return stats
-
-
 # ---------------------------------------------------------------- sections (each runs in one process)
 
 
@@ -167,7 +129,7 @@ def lef_by_history(detector: Detector, frames: Sequence[RawFrame], histories: Se
             detector.restore(states[h])
             diagnostics[h].append(detector.step(*current).diagnostics)
     return [{"history": h, "history_tokens": diagnostics[h][-1].history_size,
-             "latency_ms": _stages([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
+             "latency_ms": stage_percentiles([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
 
 
 class RecordingBackend:
@@ -202,7 +164,7 @@ def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, ti
 
 def real_loop(model: str | None, path: str, frames: int, warmup: int, threads: int) -> dict:
     """The Detector loop over the first `warmup + frames` clouds of a recording, reading timed per frame."""
-    from .io.readers import open_recording
+    from lef_runtime.io.readers import open_recording
 
     recording = open_recording(path)
     detector = Detector(model, threads=threads)
@@ -242,7 +204,7 @@ def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads:
         done = time.perf_counter()
         samples.append({"stack": 1e3 * (stacked_at - start), "voxelize": 1e3 * (voxelized - stacked_at),
                         "graph": 1e3 * (done - voxelized), "total": 1e3 * (done - start)})
-    return {"history": len(frames) - 1, "latency_ms": _stages(samples[1:]),
+    return {"history": len(frames) - 1, "latency_ms": stage_percentiles(samples[1:]),
             "points_stacked": pillars.points_in, "points_kept": pillars.points_kept,
             "points_dropped": {"out_of_range": pillars.dropped_out_of_range,
                                "point_overflow": pillars.dropped_point_overflow,
@@ -369,77 +331,6 @@ def base_config(checkpoint: str | os.PathLike | None, grid: c.Grid) -> tuple[Any
         model, _ = load_checkpoint(checkpoint)
         return model.cfg, f"checkpoint {checkpoint}"
     return default_config(grid=grid, d_model=grid.history_dim), "default_config on the model's grid"
-
-
-def small_products(proto: Any, min_rows: int = INT8_MIN_ROWS) -> list[str]:
-    """Names of the MatMul / Gemm nodes with a constant 2-D weight (either side) shorter than `min_rows`.
-
-    int8 leaves these in float32: they cost next to nothing (the pillar net's per-point product, whose
-    inner side is the 4 point features, and the heads' output layers), and quantizing so short a side
-    buys nothing but rounding."""
-    shapes = {init.name: list(init.dims) for init in proto.graph.initializer}
-    def small(name: str) -> bool:
-        return len(shapes.get(name, [])) == 2 and min(shapes[name]) < min_rows
-
-    return [node.name for node in proto.graph.node
-            if node.op_type in ("MatMul", "Gemm") and any(small(name) for name in node.input[:2])]
-
-
-def scoped_products(proto: Any, scopes: Sequence[str] = INT8_FP32_SCOPES) -> list[str]:
-    """Names of the MatMul / Gemm nodes inside any of the PyTorch module scopes `scopes`, found by the
-    name scope the exporter records in each node's metadata (none in a file without it).
-
-    int8 leaves those of INT8_FP32_SCOPES in float32. Quantizing the heads moved the box sizes and
-    scores enough to cost 1.8 LEVEL_1 3D AP on cyclists; quantizing the strided down- and upsampling
-    joins cost 1.1 on vehicles (seeds 0-3, 40 frames each). With both in float32 every class stays
-    within 1.0 of float32."""
-    def scope(node: Any) -> str:
-        return next((p.value for p in node.metadata_props if p.key == "pkg.torch.onnx.name_scopes"), "")
-
-    return [node.name for node in proto.graph.node
-            if node.op_type in ("MatMul", "Gemm") and any(s in scope(node) for s in scopes)]
-
-
-def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
-    """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
-    try:
-        import onnx
-    except ImportError:
-        reason = "variants need the onnx package (pip install 'lef-deploy[train]')"
-        return {"fp16": {"skipped": reason}, "int8": {"skipped": reason}}
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    source = onnx.load(str(model))
-    stem = Path(model).stem
-    variants: dict[str, dict] = {}
-    try:
-        from onnxruntime.transformers.float16 import DEFAULT_OP_BLOCK_LIST, convert_float_to_float16
-    except ImportError as error:
-        variants["fp16"] = {"skipped": f"onnxruntime.transformers.float16 is not available ({error})"}
-    else:
-        path = out / f"{stem}.fp16.onnx"
-        half = convert_float_to_float16(source, keep_io_types=True,
-                                        op_block_list=sorted({*DEFAULT_OP_BLOCK_LIST, *FP32_OPS}))
-        onnx.save(half, str(path))
-        variants["fp16"] = {"path": str(path), "kept_fp32": list(FP32_OPS)}
-    from onnxruntime.quantization import QuantType, quantize_dynamic
-
-    path = out / f"{stem}.int8.onnx"
-    kept = sorted({*small_products(source), *scoped_products(source)})
-    # quantize_dynamic first splits a Gemm into <name>_MatMul + <name>_Add: exclude both spellings
-    quantize_dynamic(str(model), str(path), weight_type=QuantType.QInt8, per_channel=True,
-                     nodes_to_exclude=kept + [f"{name}_MatMul" for name in kept])
-    quantized = onnx.load(str(path))
-    if not quantized.metadata_props:  # keep the contract metadata the runtime reads
-        for prop in source.metadata_props:
-            quantized.metadata_props.add(key=prop.key, value=prop.value)
-        onnx.save(quantized, str(path))
-    variants["int8"] = {"path": str(path), "per_channel": True, "kept_fp32": kept}
-    recorded = {p.key: p.value for p in source.metadata_props}.get(c.CHECKSUM_KEY)
-    for entry in variants.values():  # a converted copy records its own checksum
-        if recorded and "path" in entry:
-            Path(entry["path"]).write_bytes(c.reseal(Path(entry["path"]).read_bytes(), recorded))
-    return variants
 
 
 # ---------------------------------------------------------------- the whole run
@@ -569,6 +460,8 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
     """fp16 and int8 graphs: file size and Detector latency; their AP only with with_ap (else the command)."""
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="lef-bench-variants-"))
     _progress(f"writing fp16 and int8 variants into {out}")
+    from lef_export.variants import make_variants  # onnx, from the train extra
+
     made = {"fp32": {"path": model}, **make_variants(model, out)}
     for name, entry in made.items():
         if "path" not in entry:

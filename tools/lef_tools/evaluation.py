@@ -16,18 +16,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lef_runtime.contract import Grid
+from lef_runtime.detector import Detections, Detector, Diagnostics
+from lef_runtime.errors import InputError, OutputError
+from lef_runtime.io.jsonl import to_jsonable
 from tqdm import tqdm
 
-from .contract import Grid
-from .detector import Detections, Detector, Diagnostics
-from .errors import InputError, OutputError
-from .io.jsonl import to_jsonable
 from .metrics import evaluate
 from .sim import Frame, SimConfig, iter_sequence
+from .timing import percentiles
 
 VALIDATION_SEED_LIMIT = 1_000_000  # training uses seeds from here on (lef_model.train.TRAIN_SEED_BASE)
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)
-PERCENTILES = (50, 90)
 
 FrameSink = Callable[[int, Frame, Detections], None]  # (index, simulated frame, its detections)
 
@@ -112,12 +112,6 @@ def model_name(detector: Detector) -> str:
 def detection_counts(run: SequenceRun) -> list[int]:
     """Detections per frame of a run."""
     return [len(p["boxes"]) for p in run.predictions]
-
-
-def percentiles(values: Sequence[float]) -> dict[str, float | None]:
-    """{"p50", "p90"} of the values (None for none)."""
-    array = np.asarray(values, dtype=np.float64)
-    return {f"p{q}": float(np.percentile(array, q)) if array.size else None for q in PERCENTILES}
 
 
 def frame_stats(diagnostics: Sequence[Diagnostics], detection_counts: Sequence[int]) -> dict:

@@ -8,12 +8,11 @@ from them, the docstring of `evaluate` says so.
 from __future__ import annotations
 
 import numpy as np
+from lef_runtime.contract import CLASS_NAMES
+from lef_runtime.errors import InputError
+from lef_runtime.geometry import SIZE_BUCKETS, size_bucket, wrap_angle
+from lef_runtime.iou import bev_and_3d_iou
 from scipy.optimize import linear_sum_assignment
-
-from .contract import CLASS_NAMES
-from .errors import InputError
-from .geometry import SIZE_BUCKETS, size_bucket, wrap_angle
-from .iou import bev_and_3d_iou
 
 LEVELS = ("LEVEL_1", "LEVEL_2")
 LEVEL_1_MIN_POINTS = 6  # more than 5 points; 1-5 points is LEVEL_2 only, 0 points is ignored

@@ -15,18 +15,17 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
+from lef_runtime.detector import Detections, Detector, Diagnostics
+from lef_runtime.errors import InputError, LefError, OutputError
+from lef_runtime.io.jsonl import JsonlWriter, frame_record, to_jsonable
+from lef_runtime.io.mcap_out import McapWriter
+from lef_runtime.io.mcap_reader import McapRecording
+from lef_runtime.io.readers import RecordedFrame, Recording, open_recording
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from .bev import draw_bev
-from .demo import grid_extent
-from .detector import Detections, Detector, Diagnostics
-from .errors import InputError, LefError, OutputError
+from .bev import draw_bev, grid_extent
 from .evaluation import format_stats, frame_stats, model_name
-from .io.jsonl import JsonlWriter, frame_record, to_jsonable
-from .io.mcap_out import McapWriter
-from .io.mcap_reader import McapRecording
-from .io.readers import RecordedFrame, Recording, open_recording
 
 POINTS_TOPIC, POSE_TOPIC, DETECTIONS_TOPIC = "/lef/points", "/lef/pose", "/lef/detections"
 FILE_VEHICLE_FRAME = "base_link"  # the vehicle frame named for point cloud files, which carry none
@@ -130,7 +129,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
     recording = open_recording(input_path, points_topic=points_topic, pose_topic=pose_topic,
                                extrinsic=given, sensor_height=sensor_height, pose_file=pose_file)
     _check_paths(input_path, output, jsonl_path, pictures)
-    extent = grid_extent(detector)
+    extent = grid_extent(detector.grid)
     diagnostics: list[Diagnostics] = []
     counts: list[int] = []
     errors: list[dict] = []

@@ -1,0 +1,49 @@
+"""The simulator's settings: the LiDAR and the density of the world around it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """LiDAR and world of the simulator. Densities are means; the counts are Poisson or exponential draws."""
+
+    beams: int = 64  # beams spread uniformly over [elevation_min_deg, elevation_max_deg]
+    elevation_max_deg: float = 2.4
+    elevation_min_deg: float = -17.6
+    elevations_deg: tuple[float, ...] | None = None  # an explicit beam pattern; overrides the three above
+    azimuth_steps: int = 2000  # rays per beam and sweep
+    max_range: float = 75.0  # metres from the sensor; farther surfaces give no return
+    sensor_height: float = 2.0  # LiDAR above the ground; vehicle-frame origin is on the ground below it
+    range_noise: float = 0.02  # metres, Gaussian std
+    beam_dropout: float = 0.05  # probability a return is lost
+    frame_rate: float = 10.0  # Hz
+    parked_per_100m: float = 8.0  # parked vehicles per 100 m of road, both kerbs together
+    vehicles_per_100m: float = 2.5  # moving vehicles per 100 m of each traffic lane
+    large_share: float = 0.35  # share of vehicles longer than 7 m (trucks, buses, trailers)
+    cyclists_per_100m: float = 2.0  # both bike lanes together
+    pedestrians_per_100m: float = 12.0  # both sidewalks together
+    intersection_probability: float = 0.8  # chance a straight piece of road has a crossing street
+    turns_per_intersection: float = 1.5  # vehicles turning from the cross street onto the road
+    crossing_pedestrians: float = 2.0  # pedestrians walking across the road at each intersection
+    building_fill: float = 0.7  # share of the road side lined with buildings (the rest: walls, bushes)
+    poles_per_100m: float = 7.0  # poles, lamps and trees per 100 m of each kerb
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.beam_dropout < 1:
+            raise ValueError(f"beam_dropout must lie in [0, 1), got {self.beam_dropout}")
+        for name in ("max_range", "sensor_height", "frame_rate"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.azimuth_steps < 1 or len(self.beam_elevations_deg()) < 1:
+            raise ValueError(f"need at least one beam and one azimuth step, got {self.beams} beams, "
+                             f"{self.azimuth_steps} steps")
+
+    def beam_elevations_deg(self) -> np.ndarray:
+        """(B,) beam elevations in degrees, top beam first."""
+        if self.elevations_deg is not None:
+            return np.asarray(self.elevations_deg, dtype=np.float64)
+        return np.linspace(self.elevation_max_deg, self.elevation_min_deg, self.beams)
