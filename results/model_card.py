@@ -1,4 +1,4 @@
-"""Markdown tables of the model card from two `lef eval --out` files (LEF and the single-frame baseline).
+"""Markdown tables of the model card from two `lef eval -o` files (LEF and the single-frame baseline).
 
     python results/model_card.py results/eval_lef.json results/eval_single.json > results/model_card.md
 """

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 from lef_model.config import ModelConfig, variant_config
-from lef_runtime import contract as c
 from lef_runtime.contract import Grid
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 
 SMALL_GRID = Grid(x_min=-6.4, x_max=6.4, y_min=-6.4, y_max=6.4, max_pillars=256, max_points_per_pillar=8,
                   history_size=64, history_dim=16, max_boxes=16)
@@ -29,8 +28,5 @@ def random_points(rng: np.random.Generator, n: int, extent: float = 6.0, feature
 
 def frame_inputs(cfg: ModelConfig, points: np.ndarray, state: dict | None = None,
                  prev_from_cur: np.ndarray | None = None, dt: float = 0.0) -> dict[str, torch.Tensor]:
-    inputs = voxelize(points, cfg.grid).as_inputs()
-    inputs.update(state if state is not None else cfg.grid.empty_state())
-    inputs[c.PREV_FROM_CUR] = (np.eye(4) if prev_from_cur is None else prev_from_cur).astype(np.float32)
-    inputs[c.DT] = np.array([dt], np.float32)
+    inputs = graph_inputs(cfg.grid, voxelize(points, cfg.grid), state, prev_from_cur, dt)
     return {k: torch.from_numpy(np.asarray(v)) for k, v in inputs.items()}

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from lef_runtime.backend import OnnxBackend
-from lef_runtime.contract import CONTRACT_VERSION, DT, INPUT_NAMES, OUTPUT_NAMES, POINTS, Grid, ModelMetadata
+from lef_runtime.contract import CONTRACT_VERSION, INPUT_NAMES, OUTPUT_NAMES, POINTS, Grid, ModelMetadata
 from lef_runtime.errors import ContractVersionError, GraphSpecError, InputError, ModelError, ModelLoadError
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 from tiny_model import TINY_GRID, expected_outputs, write_model
 
 
@@ -24,8 +24,7 @@ def backend(model_path):
 def frame_inputs(seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     points = np.c_[rng.uniform(-6, 6, (80, 2)), np.full(80, 0.5), rng.uniform(0, 1, 80)].astype(np.float32)
-    inputs = {**voxelize(points, TINY_GRID).as_inputs(), **TINY_GRID.empty_state(),
-              "prev_from_cur": np.eye(4, dtype=np.float32), DT: np.array([0.1], np.float32)}
+    inputs = graph_inputs(TINY_GRID, voxelize(points, TINY_GRID), dt=0.1)
     inputs["history_features"] = rng.normal(size=inputs["history_features"].shape).astype(np.float32)
     inputs["history_valid"] = rng.uniform(size=16) < 0.5
     return inputs

@@ -90,7 +90,7 @@ def test_demo_writes_mcap_jsonl_bev_and_a_summary_with_the_documented_keys(small
     """`lef demo --frames 3 --json` writes demo.mcap, detections.jsonl, bev.png and summary.json, and
     prints that summary."""
     out = tmp_path / "demo"
-    code, summary = run_json(capsys, ["demo", "--out", str(out), "--frames", "3", "--model", str(small_onnx)])
+    code, summary = run_json(capsys, ["demo", "-o", str(out), "--frames", "3", "--model", str(small_onnx)])
     assert code == 0
     assert DEMO_KEYS <= set(summary)
     assert summary["frames"] == 3 and summary["seed"] == 7
@@ -186,13 +186,13 @@ def test_truncated_mcap_exits_3_with_records_for_the_frames_before_the_cut(small
 
 def test_inspect_prints_the_capacities_and_its_json_parses(small_onnx, capsys):
     """`lef inspect` shows P/S/K/D/M, classes and tensors; --json gives the same facts as one document."""
-    assert main(["inspect", str(small_onnx)]) == 0
+    assert main(["inspect", "--model", str(small_onnx)]) == 0
     text = capsys.readouterr().out
     for needle in ("P 256 pillars", "S 8 points/pillar", "K 64 history tokens", "D 16 features", "M 16 boxes",
                    "40 rows x 40 cols", "vehicle, pedestrian, cyclist", "history_features", "(64, 16)",
                    "opset ai.onnx"):
         assert needle in text
-    code, info = run_json(capsys, ["inspect", str(small_onnx)])
+    code, info = run_json(capsys, ["inspect", "--model", str(small_onnx)])
     assert code == 0
     assert info["capacities"] == {"max_pillars": 256, "max_points_per_pillar": 8, "history_size": 64,
                                   "history_dim": 16, "max_boxes": 16}
@@ -203,20 +203,20 @@ def test_inspect_prints_the_capacities_and_its_json_parses(small_onnx, capsys):
 
 
 def test_inspect_refuses_a_file_that_is_not_a_lef_model(tmp_path, capsys):
-    """A file that onnxruntime cannot read is a one-line error naming it, exit code 2."""
+    """A file that onnxruntime cannot read is a one-line error naming it, exit code 1."""
     bogus = tmp_path / "bogus.onnx"
     bogus.write_bytes(b"not an onnx file at all")
-    assert main(["inspect", str(bogus)]) == 2
+    assert main(["inspect", "--model", str(bogus)]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("lef inspect: error: cannot use model") and str(bogus) in err
     assert len(err.splitlines()) == 1
 
 
 def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx, tmp_path, capsys):
-    """`lef eval --seeds 3 --frames 3 --json --out F` prints and writes the full results with the settings."""
+    """`lef eval --seeds 3 --frames 3 --json -o F` prints and writes the full results with the settings."""
     out = tmp_path / "eval.json"
     code, report = run_json(capsys, ["eval", "--seeds", "3", "--frames", "3", "--model", str(small_onnx),
-                                     "--out", str(out)])
+                                     "-o", str(out)])
     assert code == 0
     assert set(report["results"]["classes"]) == {"vehicle", "pedestrian", "cyclist"}
     assert set(report["results"]["classes"]["cyclist"]) == {"LEVEL_1", "LEVEL_2"}
@@ -232,8 +232,7 @@ def test_a_missing_model_file_is_a_clear_error_with_a_nonzero_exit_code(argv, tm
     """Every model-running command refuses a model path that does not exist in one line naming it."""
     monkeypatch.chdir(tmp_path)
     missing = tmp_path / "no-such-model.onnx"
-    args = [*argv, str(missing)] if argv == ["inspect"] else [*argv, "--model", str(missing)]
-    assert main(args) == 2
+    assert main([*argv, "--model", str(missing)]) == 1
     err = capsys.readouterr().err.strip()
     assert err == f"lef {argv[0]}: error: cannot use model {missing}: no such file"
     assert not (tmp_path / "out.mcap").exists()

@@ -1,5 +1,6 @@
-"""Ordinary command-line mistakes get one line naming the argument and the usage exit code, never a
-traceback; a checkpoint that would run code when loaded is refused before any of it runs."""
+"""Ordinary command-line mistakes get one line naming the argument and the usage exit code (2), never a
+traceback; mistakes only the run can judge get one line and exit code 1; a checkpoint that would run
+code when loaded is refused before any of it runs."""
 
 from __future__ import annotations
 
@@ -14,10 +15,10 @@ from lef_tools.cli import main
 
 MISSING = "/nonexistent-folder-for-lef-tests"
 BAD_ARGUMENTS = [
-    ("simulate", ["--frames", "-1", "x.mcap"], "--frames"),
-    ("simulate", ["--frames", "ten", "x.mcap"], "--frames"),
-    ("simulate", ["--seed", "-3", "x.mcap"], "--seed"),
-    ("simulate", [f"{MISSING}/x.mcap"], "out"),
+    ("simulate", ["--frames", "-1", "-o", "x.mcap"], "--frames"),
+    ("simulate", ["--frames", "ten", "-o", "x.mcap"], "--frames"),
+    ("simulate", ["--seed", "-3", "-o", "x.mcap"], "--seed"),
+    ("simulate", ["-o", f"{MISSING}/x.mcap"], "--output"),
     ("demo", ["--frames", "0"], "--frames"),
     ("demo", ["--threads", "0"], "--threads"),
     ("detect", ["in.mcap", "-o", f"{MISSING}/out.mcap"], "--output"),
@@ -27,10 +28,10 @@ BAD_ARGUMENTS = [
     ("eval", ["--score-threshold", "1.5"], "--score-threshold"),
     ("bench", ["--warmup", "-1"], "--warmup"),
     ("bench", ["--frames", "0"], "--frames"),
-    ("train", ["runs/x", "--steps", "0"], "--steps"),
-    ("train", ["runs/x", "--time-budget-min", "-5"], "--time-budget-min"),
-    ("export", ["x.pt", "-o", f"{MISSING}/m.onnx"], "--output"),
-    ("export", ["x.pt", "-o", "m.onnx", "--parity-frames", "0"], "--parity-frames"),
+    ("train", ["-o", "runs/x", "--steps", "0"], "--steps"),
+    ("train", ["-o", "runs/x", "--time-budget-min", "-5"], "--time-budget-min"),
+    ("export", ["--checkpoint", "x.pt", "-o", f"{MISSING}/m.onnx"], "--output"),
+    ("export", ["--checkpoint", "x.pt", "-o", "m.onnx", "--parity-frames", "0"], "--parity-frames"),
     ("diagnose", ["--frames", "0"], "--frames"),
 ]
 
@@ -51,9 +52,9 @@ def test_bad_values_that_only_the_run_can_judge_are_one_line_errors_too(tmp_path
     """Seeds written backwards, a demo folder that cannot be made, an input that does not exist."""
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    for argv in (["eval", "--seeds", "5-1"], ["demo", "--out", str(blocker / "sub")],
+    for argv in (["eval", "--seeds", "5-1"], ["demo", "-o", str(blocker / "sub")],
                  ["detect", str(tmp_path / "none.mcap"), "-o", str(tmp_path / "o.mcap")]):
-        assert main(argv) == 2, argv
+        assert main(argv) == 1, argv
         err = capsys.readouterr().err
         assert "Traceback" not in err and err.strip().startswith(f"lef {argv[0]}: error: "), err
 
@@ -83,13 +84,13 @@ def test_a_checkpoint_carrying_code_is_refused_naming_the_file_and_the_code_neve
     assert marker.exists()
 
 
-def test_lef_export_of_such_a_checkpoint_exits_2_with_one_line_and_runs_nothing(tmp_path):
+def test_lef_export_of_such_a_checkpoint_exits_1_with_one_line_and_runs_nothing(tmp_path):
     marker = tmp_path / "code-ran"
     evil = tmp_path / "evil.pt"
     torch.save({"model_config": {}, "model": {}, "payload": _RunsCode(marker)}, evil)
-    done = subprocess.run([sys.executable, "-m", "lef_tools.cli", "export", str(evil), "-o",
+    done = subprocess.run([sys.executable, "-m", "lef_tools.cli", "export", "--checkpoint", str(evil), "-o",
                            str(tmp_path / "x.onnx")], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 2
+    assert done.returncode == 1
     assert "Traceback" not in done.stderr and "evil.pt" in done.stderr
     assert not marker.exists() and not (tmp_path / "x.onnx").exists()
 
@@ -105,3 +106,19 @@ def test_a_file_that_is_not_a_checkpoint_is_refused_clearly(tmp_path):
     torch.save({"weights": torch.zeros(2)}, plain)
     with pytest.raises(ModelLoadError, match="not a checkpoint written by `lef train`"):
         load_checkpoint(plain)
+
+
+def test_every_command_speaks_one_dialect():
+    """Every option has help text; whatever a command writes is `-o/--output`, and a model file is
+    `--model` (no positional output or model anywhere)."""
+    from lef_tools.cli import build_parser
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    for name, parser in commands.items():
+        options = {o for a in parser._actions for o in a.option_strings}
+        for action in parser._actions:
+            assert action.help, f"lef {name}: {action.option_strings or action.dest} has no help"
+            assert action.option_strings or action.dest in ("input", "plan"), f"lef {name}: {action.dest}"
+        writes = name not in ("inspect", "bench")
+        assert not writes or {"-o", "--output"} <= options, f"lef {name} has no -o/--output"
+        assert "--out" not in options and "--out-dir" not in options, name

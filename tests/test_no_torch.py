@@ -20,8 +20,8 @@ detector = Detector()
 for frame in iter_sequence(5, 2, SimConfig(beams=16, azimuth_steps=500)):
     detections = detector.step(frame.points, frame.pose, frame.timestamp)
 assert detections.diagnostics.history_size > 0 and not detections.diagnostics.reset
-assert main(["inspect", str(lef_runtime.detector.BUNDLED_MODEL)]) == 0
-assert main(["train", "x"]) == 2  # a clear error naming the train extra, not a traceback
+assert main(["inspect"]) == 0
+assert main(["train", "-o", "x"]) == 1  # a clear error naming the train extra, not a traceback
 print("ok", sys.modules["torch"])
 """
 

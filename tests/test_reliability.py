@@ -281,13 +281,13 @@ def records(path: Path) -> list[dict]:
 
 
 def detect(path: Path, model: Path, tmp_path: Path, capsys) -> tuple[int, dict | None, list[dict], str]:
-    """`lef detect path --jsonl --json` in-process: exit code, summary (None on exit 2), records, stderr."""
+    """`lef detect path --jsonl --json` in-process: exit code, summary (None on exit 1), records, stderr."""
     lines = tmp_path / "out.jsonl"
     lines.unlink(missing_ok=True)
     code = main(["detect", str(path), "-o", str(tmp_path / "out.mcap"), "--jsonl", str(lines),
                  "--model", str(model), "--json"])
     captured = capsys.readouterr()
-    if code == 2:
+    if code == 1:
         return code, None, [], captured.err
     return code, json.loads(captured.out), records(lines), captured.err
 
@@ -296,8 +296,8 @@ def check_damaged_recording(item: corpus.Damaged, source_frames: list, model: Pa
                             capsys) -> int:
     """One damaged MCAP through `lef detect`: the contract of exit codes and records; returns the code."""
     code, summary, written, err = detect(item.path, model, tmp_path, capsys)
-    assert code in (0, 2, 3), (item, code, err)
-    if code == 2:
+    assert code in (0, 1, 3), (item, code, err)
+    if code == 1:
         assert err.startswith("lef detect: error: ") and str(item.path) in err, (item, err)
         assert err.count("\n") == 1, err  # one line, no traceback
         return code
@@ -332,9 +332,9 @@ def check_recording_corpus(model: Path, tmp_path: Path, capsys, cuts: int, flips
     return tally
 
 
-def test_cut_and_byte_flipped_mcaps_exit_0_2_or_3_with_a_record_per_decodable_frame(small_onnx, tmp_path,
+def test_cut_and_byte_flipped_mcaps_exit_0_1_or_3_with_a_record_per_decodable_frame(small_onnx, tmp_path,
                                                                                     capsys):
-    """9 cuts and 4 byte flips of an 8-frame ROS2 MCAP: no exception, exit 3 for every cut (2 with a
+    """9 cuts and 4 byte flips of an 8-frame ROS2 MCAP: no exception, exit 3 for every cut (1 with a
     one-line error where nothing can be opened), one JSON record per frame the reader yields, and a flip
     is either reported or leaves points, stamps and poses bit for bit as they were."""
     tally = check_recording_corpus(small_onnx, tmp_path, capsys, cuts=4, flips=4)

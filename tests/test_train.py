@@ -73,7 +73,7 @@ def test_training_writes_a_checkpoint_that_carries_its_config_and_resumes(tmp_pa
 def test_torchrun_data_parallel_trains_with_two_processes(tmp_path):
     """`torchrun --nproc_per_node 2 ... lef train` (gloo) runs two ranks to a common checkpoint."""
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
-           "-m", "lef_tools.cli", "train", str(tmp_path / "ddp"), "--steps", "2", "--threads", "1"]
+           "-m", "lef_tools.cli", "train", "-o", str(tmp_path / "ddp"), "--steps", "2", "--threads", "1"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     _, ckpt = load_checkpoint(tmp_path / "ddp" / "last.pt")
@@ -121,7 +121,7 @@ def test_lef_eval_scores_a_training_checkpoint_in_pytorch(tmp_path, capsys):
     train(_tiny_train_config(1), tmp_path)
     out = tmp_path / "eval.json"
     assert main(["eval", "--checkpoint", str(tmp_path / "last.pt"), "--seeds", "0", "--frames", "2",
-                 "--threads", "1", "--out", str(out)]) == 0
+                 "--threads", "1", "-o", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["settings"]["model"] == "TorchBackend" and report["settings"]["frames"] == 2
     assert set(report["results"]["classes"]) == {"vehicle", "pedestrian", "cyclist"}

@@ -2,7 +2,7 @@
 
     python -m lef_export.annotate MODEL.onnx EVAL.json [EVAL_NAME]
 
-EVAL.json is what `lef eval --json --out` writes; its LEVEL_1/LEVEL_2 3D AP and APH per class join the
+EVAL.json is what `lef eval --json -o` writes; its LEVEL_1/LEVEL_2 3D AP and APH per class join the
 existing training summary under `metrics` (or `metrics_<EVAL_NAME>`).
 """
 

@@ -22,7 +22,7 @@ from lef_runtime import contract as c
 from lef_runtime.contract import ModelMetadata
 from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_tools.parity import output_differences
 from lef_tools.sim import simulate_sequence
 from lef_tools.stacking import stack_sweeps
@@ -81,10 +81,9 @@ def parity_frames(model: LEF, count: int, seed: int = PARITY_SEED) -> list[dict[
             sweeps = frames[max(0, i + 1 - cfg.stack_frames):i + 1]
             points = stack_sweeps([s.points for s in sweeps], [s.pose for s in sweeps],
                                   [s.timestamp for s in sweeps])
-        inputs = voxelize(points, grid).as_inputs() | state
-        inputs[c.PREV_FROM_CUR] = (np.eye(4) if prev is None else relative_pose(prev.pose, f.pose)).astype(
-            np.float32)
-        inputs[c.DT] = np.array([0.0 if prev is None else f.timestamp - prev.timestamp], np.float32)
+        inputs = graph_inputs(grid, voxelize(points, grid), state,
+                              None if prev is None else relative_pose(prev.pose, f.pose),
+                              0.0 if prev is None else f.timestamp - prev.timestamp)
         out.append(inputs)
         result = backend.step(inputs)
         state = {inp: result[o] for o, inp in c.STATE_FEEDBACK.items()}

@@ -1,5 +1,5 @@
 """The paper's ablations on the synthetic benchmark: train every variant of a plan, evaluate them on the
-same held-out sequences, write the tables as Markdown and JSON (`lef ablate PLAN.json OUT_DIR`).
+same held-out sequences, write the tables as Markdown and JSON (`lef ablate PLAN.json -o OUT_DIR`).
 
 A plan (JSON, see experiments/ablations.json) holds:
   "model": ModelConfig overrides shared by every run (a smaller model than the shipped one is fine);
@@ -28,7 +28,7 @@ import numpy as np
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_tools.evaluation import check_seeds, ground_truth_of, run_sequence
 from lef_tools.metrics import SPEED_BUCKETS, evaluate
 from lef_tools.sim import simulate_sequence
@@ -132,8 +132,7 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
                 picks = sequence[max(t - h, 0):t + 1]
                 stacked = stack_sweeps([f.points for f in picks], [f.pose for f in picks],
                                        [f.timestamp for f in picks])
-                inputs = {**voxelize(stacked, cfg.grid).as_inputs(), **cfg.grid.empty_state(),
-                          c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, np.float32)}
+                inputs = graph_inputs(cfg.grid, voxelize(stacked, cfg.grid))
                 preds.append(_predictions(backend.step(inputs), SCORE_THRESHOLD))
                 tokens.append(0)
             else:
@@ -202,7 +201,8 @@ def rewrite_tables(plan_path: str | Path, out_dir: str | Path) -> dict:
     out = Path(out_dir)
     stored = out / "results.json"
     if not stored.is_file():
-        raise InputError(str(stored), "the results of a plan run (lef ablate PLAN OUT_DIR)", "no such file")
+        raise InputError(str(stored), "the results of a plan run (lef ablate PLAN -o OUT_DIR)",
+                         "no such file")
     results = json.loads(stored.read_text())
     for key in ("model", "train", "eval", "runs"):
         if plan.get(key) != results["plan"].get(key):

@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from lef_runtime import contract as c
 from lef_runtime.contract import Grid
 from lef_runtime.geometry import relative_pose, transform_boxes
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_tools.sim import SimConfig, simulate_sequence
 from lef_tools.stacking import stack_sweeps
 
@@ -79,11 +78,9 @@ class SequenceSampler:
         boxes = transform_boxes(shift, frame.boxes)
         inside = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max)
                   & (boxes[:, 1] >= grid.y_min) & (boxes[:, 1] < grid.y_max))
-        if prev is None:
-            motion = {c.PREV_FROM_CUR: np.eye(4, dtype=np.float32), c.DT: np.zeros(1, np.float32)}
-        else:
+        prev_from_cur, dt = None, 0.0
+        if prev is not None:
             prev_from_cur = shift @ relative_pose(prev.pose, frame.pose) @ np.linalg.inv(shift)
-            motion = {c.PREV_FROM_CUR: prev_from_cur.astype(np.float32),
-                      c.DT: np.array([frame.timestamp - prev.timestamp], np.float32)}
-        inputs = voxelize(moved, grid).as_inputs()
-        return Pass({**inputs, **motion}, boxes[inside].astype(np.float32), frame.labels[inside])
+            dt = frame.timestamp - prev.timestamp
+        inputs = graph_inputs(grid, voxelize(moved, grid), None, prev_from_cur, dt)
+        return Pass(inputs, boxes[inside].astype(np.float32), frame.labels[inside])

@@ -24,9 +24,7 @@ from .backend import Backend, OnnxBackend, tensor_mismatch
 from .contract import (
     CONTRACT_VERSION,
     DIFFUSION_OVERFLOW,
-    DT,
     POINT_FEATURES,
-    PREV_FROM_CUR,
     STATE_FEEDBACK,
     Grid,
     ModelMetadata,
@@ -35,7 +33,7 @@ from .errors import ContractVersionError, GraphSpecError, InputError, ModelLoadE
 from .geometry import relative_pose
 from .memory import keep_freed_memory
 from .postprocess import class_thresholds, postprocess
-from .voxelize import voxelize
+from .voxelize import graph_inputs, voxelize
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "lef.onnx"
 HISTORY_INPUTS = tuple(STATE_FEEDBACK.values())  # history_features, history_coords, history_valid
@@ -393,9 +391,7 @@ class Detector:
         else:
             reason, prev_from_cur, dt = frame_alignment(previous.pose, previous.timestamp, pose, t,
                                                         **self.limits)
-        history = self.grid.empty_state() if reason else previous.history
-        inputs = {**pillars.as_inputs(), **history, PREV_FROM_CUR: prev_from_cur.astype(np.float32),
-                  DT: np.array([dt], dtype=np.float32)}
+        inputs = graph_inputs(self.grid, pillars, None if reason else previous.history, prev_from_cur, dt)
         voxelized = perf_counter()
         outputs = self.backend.step(inputs)
         graph_done = perf_counter()
@@ -412,7 +408,7 @@ class Detector:
                             "point_overflow": pillars.dropped_point_overflow,
                             "pillar_overflow": pillars.dropped_pillar_overflow},
             pillars=pillars.num_pillars, pillars_dropped=pillars.pillars_dropped,
-            history_size=int(history[HISTORY_INPUTS[2]].sum()),
+            history_size=int(inputs[HISTORY_INPUTS[2]].sum()),
             diffusion_overflow=int(outputs[DIFFUSION_OVERFLOW][0]),
             reset=reason is not None, reset_reason=reason,
             intensity_scale_applied=prepared.intensity_scale_applied,

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from .contract import NUM_POINTS, PILLAR_COORDS, POINTS, Grid
+from .contract import DT, NUM_POINTS, PILLAR_COORDS, POINTS, PREV_FROM_CUR, Grid
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,15 @@ class Pillars:
 
     def as_inputs(self) -> dict[str, np.ndarray]:
         return {POINTS: self.points, NUM_POINTS: self.num_points, PILLAR_COORDS: self.coords}
+
+
+def graph_inputs(grid: Grid, pillars: Pillars, history: Mapping[str, np.ndarray] | None = None,
+                 prev_from_cur: np.ndarray | None = None, dt: float = 0.0) -> dict[str, np.ndarray]:
+    """Every input of one graph call: the pillars, the history state (empty where None) and the alignment
+    to the previous frame (4x4 prev_from_cur, identity where None, and dt in seconds)."""
+    return {**pillars.as_inputs(), **(grid.empty_state() if history is None else history),
+            PREV_FROM_CUR: np.asarray(np.eye(4) if prev_from_cur is None else prev_from_cur, np.float32),
+            DT: np.array([dt], dtype=np.float32)}
 
 
 def voxelize(points: np.ndarray, grid: Grid) -> Pillars:

@@ -37,7 +37,7 @@ from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
-from lef_runtime.voxelize import voxelize
+from lef_runtime.voxelize import graph_inputs, voxelize
 
 from .sim import SimConfig, iter_sequence
 from .stacking import stack_sweeps
@@ -190,8 +190,6 @@ def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads:
     (after one untimed run): latency per stage and what the pillar capacity dropped."""
     backend = OnnxBackend(model, threads=threads)
     grid = backend.metadata.grid
-    fixed = {**grid.empty_state(), c.PREV_FROM_CUR: np.eye(4, dtype=np.float32),
-             c.DT: np.zeros(1, dtype=np.float32)}
     points, poses, stamps = ([f[i] for f in frames] for i in range(3))
     samples = []
     for _ in range(repeats + 1):
@@ -200,7 +198,7 @@ def stacking_step(model: str, frames: Sequence[RawFrame], repeats: int, threads:
         stacked_at = time.perf_counter()
         pillars = voxelize(stacked, grid)
         voxelized = time.perf_counter()
-        backend.step({**pillars.as_inputs(), **fixed})
+        backend.step(graph_inputs(grid, pillars))
         done = time.perf_counter()
         samples.append({"stack": 1e3 * (stacked_at - start), "voxelize": 1e3 * (voxelized - stacked_at),
                         "graph": 1e3 * (done - voxelized), "total": 1e3 * (done - start)})

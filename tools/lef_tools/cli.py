@@ -1,4 +1,9 @@
-"""The `lef` command. Each subcommand parses its arguments here and calls one function elsewhere."""
+"""The `lef` command. Each subcommand parses its arguments here and calls one function elsewhere.
+
+One dialect: `-o/--output` is what a command writes (a file or a folder, as its help says), `--model` is
+a LEF .onnx file (default: the bundled one) and `--checkpoint` a PyTorch checkpoint. Exit codes: 0 done,
+1 the run failed (a `LefError` or an unwritable output, one line on stderr), 2 the command line is wrong
+(argparse's usage error), 3 `lef detect` finished but the recording was incomplete or damaged."""
 
 from __future__ import annotations
 
@@ -11,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lef_runtime.errors import LefError
+
+FAILED, USAGE, INCOMPLETE = 1, 2, 3  # exit codes (0: done)
 
 
 def _number(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False):
@@ -60,8 +67,15 @@ def _train_extra(what: str) -> None:
         raise LefError(f"`lef {what}` needs the training extra: pip install 'lef-deploy[train]'")
 
 
+def _add_output(p: argparse.ArgumentParser, help: str, *, folder: bool = False, required: bool = False,
+                default: str | None = None) -> None:
+    p.add_argument("-o", "--output", required=required, default=default,
+                   type=str if folder else _output_file, help=help)
+
+
 def _add_train(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out_dir", help="run folder: last.pt, log.jsonl, train_config.json (resumes if present)")
+    _add_output(p, "the run folder: last.pt, log.jsonl, train_config.json (resumes if present)", folder=True,
+                required=True)
     p.add_argument("--fusion", default="late_to_early",
                    choices=["late_to_early", "none", "early_to_early", "late_to_late"],
                    help="temporal fusion: late_to_early (LEF, default), none (single frame), early_to_early "
@@ -94,14 +108,15 @@ def _run_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
         cfg = replace(cfg, stop_step=args.stop_step)
-    path = train(cfg, args.out_dir, resume=not args.no_resume)
+    path = train(cfg, args.output, resume=not args.no_resume)
     print(f"checkpoint: {path}")
     return 0
 
 
 def _add_export(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", help="a checkpoint written by `lef train` (last.pt)")
-    p.add_argument("-o", "--output", required=True, type=_output_file, help="the .onnx file to write")
+    p.add_argument("--checkpoint", required=True, help="a checkpoint written by `lef train` (last.pt) or a "
+                   "shipped weights file")
+    _add_output(p, "the .onnx file to write", required=True)
     p.add_argument("--parity-frames", type=COUNT, default=3,
                    help="real-size simulated frames onnxruntime must reproduce before the file is written")
 
@@ -123,7 +138,8 @@ def _run_export(args: argparse.Namespace) -> int:
 
 def _add_ablate(p: argparse.ArgumentParser) -> None:
     p.add_argument("plan", help="the ablation plan (JSON), e.g. experiments/ablations.json")
-    p.add_argument("out_dir", help="folder for the run checkpoints, results.json and RESULTS.md (resumes)")
+    _add_output(p, "the folder for the run checkpoints, results.json and RESULTS.md (resumes)", folder=True,
+                required=True)
     p.add_argument("--tables-only", action="store_true",
                    help="only rewrite RESULTS.md from out_dir/results.json with the plan's edited tables")
 
@@ -132,13 +148,13 @@ def _run_ablate(args: argparse.Namespace) -> int:
     _train_extra("ablate")
     from lef_model.ablation import rewrite_tables, run_plan
 
-    (rewrite_tables if args.tables_only else run_plan)(args.plan, args.out_dir)
-    print(f"wrote {Path(args.out_dir) / 'RESULTS.md'} and results.json")
+    (rewrite_tables if args.tables_only else run_plan)(args.plan, args.output)
+    print(f"wrote {Path(args.output) / 'RESULTS.md'} and results.json")
     return 0
 
 
 def _add_simulate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out", type=_output_file, help="output .mcap")
+    _add_output(p, "the .mcap file to write", required=True)
     p.add_argument("--seed", type=SEED, default=0, help="simulated sequence (default 0; < 1000000 are "
                    "validation sequences)")
     p.add_argument("--frames", type=COUNT, default=50, help="frames to simulate (default 50)")
@@ -153,8 +169,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     config = SimConfig()
     frames = list(tqdm(iter_sequence(args.seed, args.frames, config), total=args.frames, desc="simulate",
                        unit="frame"))
-    counts = write_sequence_mcap(Sequence(seed=args.seed, config=config, frames=frames), args.out)
-    print(f"wrote {args.out}: {counts}")
+    counts = write_sequence_mcap(Sequence(seed=args.seed, config=config, frames=frames), args.output)
+    print(f"wrote {args.output}: {counts}")
     return 0
 
 
@@ -172,7 +188,7 @@ def _print_json(value: object) -> None:
 
 
 def _add_demo(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="lef-demo", help="output folder (default ./lef-demo)")
+    _add_output(p, "the folder to write into (default ./lef-demo)", folder=True, default="lef-demo")
     p.add_argument("--seed", type=SEED, default=7, help="simulated validation sequence (default 7)")
     p.add_argument("--frames", type=COUNT, default=40, help="frames to simulate (default 40)")
     _add_model(p, "print the summary")
@@ -181,7 +197,8 @@ def _add_demo(p: argparse.ArgumentParser) -> None:
 def _run_demo(args: argparse.Namespace) -> int:
     from .demo import format_summary, run_demo
 
-    summary = run_demo(args.out, seed=args.seed, frames=args.frames, model=args.model, threads=args.threads)
+    summary = run_demo(args.output, seed=args.seed, frames=args.frames, model=args.model,
+                       threads=args.threads)
     if args.json:
         _print_json(summary)
     else:
@@ -192,8 +209,8 @@ def _run_demo(args: argparse.Namespace) -> int:
 def _add_detect(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="an MCAP file (ROS2, ROS1, Foxglove), or a file or folder of KITTI .bin, "
                    "nuScenes .pcd.bin or .pcd point clouds")
-    p.add_argument("-o", "--output", required=True, type=_output_file,
-                   help="the .mcap file to write (SceneUpdate boxes, points, poses in the vehicle frame)")
+    _add_output(p, "the .mcap file to write (SceneUpdate boxes, points, poses in the vehicle frame)",
+                required=True)
     p.add_argument("--jsonl", default=None, help="also write one JSON Lines record per input frame")
     p.add_argument("--png-dir", default=None, help="also draw a BEV picture of every frame into this folder")
     p.add_argument("--points-topic", default=None, help="MCAP point cloud topic (default: found by schema)")
@@ -227,19 +244,22 @@ def _run_detect(args: argparse.Namespace) -> int:
         print(format_summary(summary))
     if not summary["complete"]:
         print(f"lef detect: incomplete: {'; '.join(summary['problems'])}", file=sys.stderr)
-        return 3
+        return INCOMPLETE
     return 0
 
 
 def _add_inspect(p: argparse.ArgumentParser) -> None:
-    p.add_argument("model", help="a LEF .onnx file")
+    p.add_argument("--model", default=None,
+                   help="a LEF .onnx file (default: the bundled model, lef_runtime/models/lef.onnx)")
     p.add_argument("--json", action="store_true", help="print the contract and metadata as one JSON document")
 
 
 def _run_inspect(args: argparse.Namespace) -> int:
+    from lef_runtime.detector import BUNDLED_MODEL
+
     from .inspect_model import format_inspection, inspect_model
 
-    info = inspect_model(args.model)
+    info = inspect_model(args.model or BUNDLED_MODEL)
     if args.json:
         _print_json(info)
     else:
@@ -253,7 +273,7 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=COUNT, default=50, help="frames per sequence (default 50)")
     p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
-    p.add_argument("--out", default=None, type=_output_file, help="also write the JSON results to this file")
+    _add_output(p, "also write the JSON results to this file")
     p.add_argument("--checkpoint", default=None,
                    help="evaluate a training checkpoint (last.pt) in PyTorch instead of a model file "
                    "(train extra)")
@@ -272,8 +292,8 @@ def _run_eval(args: argparse.Namespace) -> int:
         model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
                             score_threshold=args.score_threshold)
-    if args.out:
-        write_json(args.out, report)
+    if args.output:
+        write_json(args.output, report)
     if args.json:
         _print_json(report)
     else:
@@ -281,8 +301,8 @@ def _run_eval(args: argparse.Namespace) -> int:
         print(f"lef eval: model {settings['model']}, seeds {args.seeds}, {settings['frames']} frames each "
               f"(ground truth inside the model's grid)")
         print(format_table(report["results"]))
-        if args.out:
-            print(f"wrote {args.out}")
+        if args.output:
+            print(f"wrote {args.output}")
     return 0
 
 
@@ -292,7 +312,7 @@ def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0-3", help="validation seeds (default 0-3)")
     p.add_argument("--frames", type=COUNT, default=20, help="frames per sequence (default 20)")
     p.add_argument("--threads", type=COUNT, default=2, help="torch threads (default 2)")
-    p.add_argument("--out", default=None, type=_output_file, help="also write the JSON report to this file")
+    _add_output(p, "also write the JSON report to this file")
 
 
 def _run_diagnose(args: argparse.Namespace) -> int:
@@ -305,8 +325,8 @@ def _run_diagnose(args: argparse.Namespace) -> int:
     path = args.checkpoint or str(SHIPPED)
     report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads)
     report["settings"]["checkpoint"] = path
-    if args.out:
-        write_json(args.out, report)
+    if args.output:
+        write_json(args.output, report)
     print(format_report(report))
     return 0
 
@@ -388,11 +408,11 @@ def main(argv: list[str] | None = None) -> int:
         return run(args)
     except LefError as exc:
         print(f"lef {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return FAILED
     except OSError as exc:  # an output that cannot be written, a folder in the way: one line, no traceback
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"lef {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return FAILED
 
 
 if __name__ == "__main__":
