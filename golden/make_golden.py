@@ -92,6 +92,7 @@ def main() -> None:
     from lef_model.backend import TorchBackend
     from lef_model.checkpoint import load_checkpoint
     from lef_runtime import contract as c
+    from lef_runtime.backend import RecordingBackend
     from lef_runtime.detector import Detector
     from lef_runtime.voxelize import voxelize
     from lef_tools.sim import SimConfig, simulate_sequence
@@ -102,18 +103,7 @@ def main() -> None:
     stored = [to_stored(f.points) for f in frames]
     points = [from_stored(mm, milli) for mm, milli in stored]
 
-    class Recorder(TorchBackend):
-        def __init__(self, model) -> None:
-            super().__init__(model)
-            self.inputs, self.outputs = [], []
-
-        def step(self, inputs):
-            out = super().step(inputs)
-            self.inputs.append({k: np.array(v) for k, v in inputs.items()})
-            self.outputs.append({k: np.array(v) for k, v in out.items()})
-            return out
-
-    backend = Recorder(model)
+    backend = RecordingBackend(TorchBackend(model))
     detector = Detector(backend)
     for f, pts in zip(frames, points, strict=True):
         detector.step(pts, f.pose, f.timestamp)

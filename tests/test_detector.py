@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 from lef_runtime import detector as detector_module
-from lef_runtime.backend import OnnxBackend
+from lef_runtime.backend import OnnxBackend, RecordingBackend
 from lef_runtime.contract import (
     BOX_VALID,
     BOXES,
@@ -25,20 +25,6 @@ from lef_runtime.postprocess import class_thresholds, nms_bev, postprocess
 from tiny_model import TINY_GRID, expected_outputs, write_model
 
 HISTORY = tuple(STATE_FEEDBACK.values())
-
-
-class RecordingBackend:
-    """A real OnnxBackend that keeps a copy of what each step received and the arrays it returned."""
-
-    def __init__(self, backend: OnnxBackend) -> None:
-        self.backend, self.metadata = backend, backend.metadata
-        self.inputs: list[dict[str, np.ndarray]] = []
-        self.outputs: list[dict[str, np.ndarray]] = []
-
-    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        self.inputs.append({name: value.copy() for name, value in inputs.items()})
-        self.outputs.append(self.backend.step(inputs))
-        return self.outputs[-1]
 
 
 @pytest.fixture(scope="module")

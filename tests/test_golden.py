@@ -11,7 +11,7 @@ import numpy as np
 import onnx
 import pytest
 from lef_runtime import contract as c
-from lef_runtime.backend import OnnxBackend
+from lef_runtime.backend import OnnxBackend, RecordingBackend
 from lef_runtime.detector import Detector
 from lef_runtime.voxelize import voxelize
 from lef_tools.parity import output_differences
@@ -71,15 +71,7 @@ def test_runtime_loop_from_raw_points_reproduces_the_whole_sequence(fixture):
     """Detector on onnxruntime, from raw points and feeding back its own state, reproduces every frame's
     graph outputs and the final state of the reference run."""
 
-    class Recorded(OnnxBackend):
-        outputs: list = []
-
-        def step(self, inputs):
-            out = super().step(inputs)
-            self.outputs.append(out)
-            return out
-
-    backend = Recorded(MODEL)
+    backend = RecordingBackend(OnnxBackend(MODEL), copy=False)
     detector = Detector(backend)
     for i, (pts, pose, t) in enumerate(zip(fixture["points"], fixture["poses"], fixture["timestamps"],
                                            strict=True)):

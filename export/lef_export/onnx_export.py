@@ -19,6 +19,7 @@ import torch
 from lef_model.backend import TorchBackend
 from lef_model.model import LEF
 from lef_runtime import contract as c
+from lef_runtime.backend import session_options
 from lef_runtime.contract import ModelMetadata
 from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
@@ -94,10 +95,8 @@ def parity_frames(model: LEF, count: int, seed: int = PARITY_SEED) -> list[dict[
 def check_parity(model: LEF, onnx_path: str | Path, frames: list[dict[str, np.ndarray]],
                  threads: int = 2) -> Parity:
     """Run torch and onnxruntime on the same inputs and record the largest difference per output."""
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.log_severity_level = 3
-    session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(str(onnx_path), session_options(threads),
+                                   providers=["CPUExecutionProvider"])
     backend = TorchBackend(model)
     worst = dict.fromkeys(TOLERANCES, 0.0)
     for inputs in frames:

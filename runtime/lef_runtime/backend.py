@@ -169,3 +169,26 @@ class OnnxBackend:
         except _ORT_ERRORS as error:
             raise ModelError(f"model {self.path}: the graph failed on this frame: {error}") from error
         return dict(zip(self._output_names, values, strict=True))
+
+
+class RecordingBackend:
+    """Any backend, keeping what each step received and returned: for tests, golden fixtures and the
+    benchmark's arithmetic count.
+
+    inputs: copies of each step's inputs (the arrays themselves with copy=False, which adds no time to
+    a timed step); outputs: the arrays the backend returned, as the caller got them. keep: how many of
+    the latest steps to keep (None: all)."""
+
+    def __init__(self, backend: Backend, *, keep: int | None = None, copy: bool = True) -> None:
+        self.backend, self.metadata, self.keep, self.copy = backend, backend.metadata, keep, copy
+        self.inputs: list[dict[str, np.ndarray]] = []
+        self.outputs: list[dict[str, np.ndarray]] = []
+
+    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        kept = {name: np.array(value) for name, value in inputs.items()} if self.copy else dict(inputs)
+        outputs = self.backend.step(inputs)
+        self.inputs.append(kept)
+        self.outputs.append(outputs)
+        if self.keep is not None:
+            del self.inputs[:-self.keep], self.outputs[:-self.keep]
+        return outputs

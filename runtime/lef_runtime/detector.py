@@ -30,14 +30,13 @@ from .contract import (
     ModelMetadata,
 )
 from .errors import ContractVersionError, GraphSpecError, InputError, ModelLoadError, StateError
-from .geometry import relative_pose
+from .geometry import relative_pose, rigid_problem
 from .memory import keep_freed_memory
 from .postprocess import class_thresholds, postprocess
 from .voxelize import graph_inputs, voxelize
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "lef.onnx"
 HISTORY_INPUTS = tuple(STATE_FEEDBACK.values())  # history_features, history_coords, history_valid
-ROTATION_TOLERANCE = 1e-3  # |R^T R - I| and |det R - 1| allowed in a pose
 _POSE_EXPECTED = "a finite rigid 4x4 vehicle-to-world transform (or None)"
 
 
@@ -177,24 +176,6 @@ def prepare_points(points: np.ndarray, grid: Grid) -> PreparedPoints:
                           intensity_scale_applied=divisor, intensity_max=peak)
 
 
-def pose_problem(pose: np.ndarray) -> str | None:
-    """What keeps a float array from being a rigid 4x4 transform, or None if it is one."""
-    if pose.shape != (4, 4):
-        return f"shape {pose.shape}"
-    if not np.isfinite(pose).all():
-        return "non-finite values"
-    if np.abs(pose[3] - [0, 0, 0, 1]).max() > 1e-6:
-        return f"last row {pose[3].tolist()}, not [0, 0, 0, 1]"
-    rotation = pose[:3, :3]
-    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
-    if error > ROTATION_TOLERANCE:
-        return f"a rotation that is not orthonormal (|R^T R - I| = {error:.3g} > {ROTATION_TOLERANCE})"
-    det = float(np.linalg.det(rotation))
-    if abs(det - 1) > ROTATION_TOLERANCE:
-        return f"a rotation of determinant {det:.3g}, not +1"
-    return None
-
-
 def check_pose(pose: Any) -> np.ndarray | None:
     """A float64 copy of a rigid 4x4 pose, or None for no pose; InputError otherwise."""
     if pose is None:
@@ -203,7 +184,7 @@ def check_pose(pose: Any) -> np.ndarray | None:
         array = np.array(pose, dtype=np.float64)
     except (TypeError, ValueError) as error:
         raise InputError("pose", _POSE_EXPECTED, type(pose).__name__) from error
-    problem = pose_problem(array)
+    problem = rigid_problem(array)
     if problem:
         raise InputError("pose", _POSE_EXPECTED, problem)
     return array
@@ -246,7 +227,7 @@ def state_problem(state: DetectorState, grid: Grid | None = None) -> str | None:
     if state.pose is not None:
         if not isinstance(state.pose, np.ndarray) or state.pose.dtype.kind != "f":
             return "pose is not a float array"
-        problem = pose_problem(state.pose.astype(np.float64))
+        problem = rigid_problem(state.pose.astype(np.float64))
         if problem:
             return f"pose is not {_POSE_EXPECTED}: {problem}"
     if state.timestamp is not None and not (isinstance(state.timestamp, numbers.Real)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ROTATION_TOLERANCE = 1e-3  # |R^T R - I| and |det R - 1| allowed in a rigid transform
+
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     """Wrap angles to [-pi, pi)."""
@@ -67,3 +69,22 @@ def size_bucket(boxes: np.ndarray) -> np.ndarray:
     """Vehicle size bucket by largest dimension: 0 large (> 7 m), 1 medium (4-7 m), 2 small (< 4 m)."""
     largest = boxes[:, 3:6].max(axis=1) if len(boxes) else np.zeros(0)
     return np.where(largest > 7.0, 0, np.where(largest >= 4.0, 1, 2)).astype(np.int32)
+
+
+def rigid_problem(pose: np.ndarray) -> str | None:
+    """What keeps a float array from being a rigid 4x4 transform, or None if it is one: the one check of
+    every pose and extrinsic the runtime takes."""
+    if pose.shape != (4, 4):
+        return f"shape {pose.shape}"
+    if not np.isfinite(pose).all():
+        return "non-finite values"
+    if np.abs(pose[3] - [0, 0, 0, 1]).max() > 1e-6:
+        return f"last row {pose[3].tolist()}, not [0, 0, 0, 1]"
+    rotation = pose[:3, :3]
+    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if error > ROTATION_TOLERANCE:
+        return f"a rotation that is not orthonormal (|R^T R - I| = {error:.3g} > {ROTATION_TOLERANCE})"
+    det = float(np.linalg.det(rotation))
+    if abs(det - 1) > ROTATION_TOLERANCE:
+        return f"a rotation of determinant {det:.3g}, not +1"
+    return None

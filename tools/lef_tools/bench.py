@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 from lef_runtime import contract as c
-from lef_runtime.backend import OnnxBackend
+from lef_runtime.backend import OnnxBackend, RecordingBackend, session_options
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.voxelize import graph_inputs, voxelize
@@ -132,30 +132,18 @@ def lef_by_history(detector: Detector, frames: Sequence[RawFrame], histories: Se
              "latency_ms": stage_percentiles([d.latency_ms for d in diagnostics[h][1:]])} for h in histories]
 
 
-class RecordingBackend:
-    """An OnnxBackend that keeps the graph inputs of its last step."""
-
-    def __init__(self, backend: OnnxBackend) -> None:
-        self.backend, self.metadata, self.path = backend, backend.metadata, backend.path
-        self.last: dict[str, np.ndarray] | None = None
-
-    def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        self.last = inputs
-        return self.backend.step(inputs)
-
-
 def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, timed: int, threads: int,
                   histories: Sequence[int] = (), keep_inputs: bool = False) -> dict:
     """The Detector loop over frames[:warmup + timed] (the first `warmup` untimed), then LEF at each
     history length h: frame max(histories) stepped `timed` times from the state of the h frames before it.
     keep_inputs: "graph_inputs" holds the last timed frame's graph inputs (arrays, not JSON: `run_bench`
     counts their multiply-adds and drops them)."""
-    recording = RecordingBackend(OnnxBackend(model or BUNDLED_MODEL, threads=threads))
+    recording = RecordingBackend(OnnxBackend(model or BUNDLED_MODEL, threads=threads), keep=1, copy=False)
     detector = Detector(recording)
     diagnostics = [detector.step(*frame).diagnostics for frame in frames[:warmup + timed]]
     result = loop_stats(diagnostics[warmup:])
     if keep_inputs:
-        result["graph_inputs"] = recording.last
+        result["graph_inputs"] = recording.inputs[-1]
     result["warmup"] = warmup
     last = max(histories, default=0)
     result["by_history"] = lef_by_history(detector, frames[:last + 1], histories, timed) if histories else []
@@ -236,9 +224,8 @@ def graph_macs(model: str | os.PathLike, inputs: dict[str, np.ndarray]) -> dict:
     weights = {w.name: list(w.dims) for w in graph.initializer}
     nodes = [node for node in graph.node if node.op_type in ("MatMul", "Gemm")]
     products = {node.name: node for node in nodes if node.name}  # the profile names nodes by name
-    options = ort.SessionOptions()
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
-    options.log_severity_level = 3
+    options = session_options(1)
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # every product as exported
     with tempfile.TemporaryDirectory() as tmp:
         options.enable_profiling = True
         options.profile_file_prefix = str(Path(tmp) / "macs")
@@ -309,9 +296,8 @@ def _ort_matmul(threads: int, a: np.ndarray, b: np.ndarray) -> tuple[Callable[[]
                               [helper.make_tensor_value_info("y", TensorProto.FLOAT, [n, n])])
     proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     proto.ir_version = 9
-    options = ort.SessionOptions()
-    options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-    session = ort.InferenceSession(proto.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(proto.SerializeToString(), session_options(threads),
+                                   providers=["CPUExecutionProvider"])
     feeds = {"a": a, "b": b}
     return (lambda: session.run(None, feeds)), f"onnxruntime MatMul session, {threads} intra-op threads"
 

@@ -11,6 +11,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import InputError
+from ..geometry import rigid_problem
 
 EXTRINSIC_SOURCES = ("given", "tf_static", "sensor_height", "identity")
 
@@ -67,11 +68,10 @@ def check_extrinsic(extrinsic: np.ndarray | None) -> np.ndarray | None:
     matrix = np.asarray(extrinsic, dtype=np.float64)
     if matrix.shape != (4, 4) or not np.isfinite(matrix).all():
         raise InputError("extrinsic", "a finite 4x4 matrix", f"shape {matrix.shape}")
-    rotation = matrix[:3, :3]
-    orthonormal = np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4) and np.linalg.det(rotation) > 0
-    if not orthonormal or not np.allclose(matrix[3], [0, 0, 0, 1]):
+    problem = rigid_problem(matrix)
+    if problem:
         raise InputError("extrinsic", "a rigid transform (rotation + translation, last row 0 0 0 1)",
-                         np.array2string(matrix, precision=4))
+                         f"{problem}: {np.array2string(matrix, precision=4)}")
     return matrix
 
 
