@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import REAL_DATA
 from lef_runtime.contract import Grid
 from lef_runtime.detector import prepare_points
 from lef_runtime.io.readers import open_recording
 from lef_runtime.voxelize import voxelize
 
-# name -> (path under REAL_DATA, frames, has poses, intensity divisor expected from the 0..255 range)
+# name -> (path in the real-data folder (the `real_data` fixture), frames, has poses, intensity divisor
+# expected from the 0..255 range)
 RECORDINGS = {
     "kitti_object": ("kitti_object/velodyne", 6, False, None),
     "kitti_raw_0002": ("kitti_raw_0002", 3, False, None),
@@ -19,12 +19,8 @@ RECORDINGS = {
     "velodyne_vls128": ("velodyne_vls128.pcd", 1, False, None),
 }
 
-pytestmark = pytest.mark.skipif(
-    not REAL_DATA.is_dir(), reason=f"real recordings not found at {REAL_DATA} (shared/data/real is absent)")
-
-
-def recording_path(name: str):
-    path = REAL_DATA / RECORDINGS[name][0]
+def recording_path(real_data, name: str):
+    path = real_data / RECORDINGS[name][0]
     if not path.exists():
         pytest.skip(f"{path} is absent from the real-data folder")
     return path
@@ -39,12 +35,12 @@ def detector(small_onnx):
 
 
 @pytest.mark.parametrize("name", list(RECORDINGS))
-def test_real_recording_runs_through_the_detector_with_sane_diagnostics(detector, name, capsys):
+def test_real_recording_runs_through_the_detector_with_sane_diagnostics(detector, name, capsys, real_data):
     """Each real frame gives Detections; points in = points read; intensity rescale and resets as due."""
     from lef_runtime import Detections
 
     _, n_frames, has_poses, divisor = RECORDINGS[name]
-    recording = open_recording(recording_path(name))
+    recording = open_recording(recording_path(real_data, name))
     detector.reset()
     grid = detector.grid
     seen = []
@@ -74,22 +70,22 @@ def test_real_recording_runs_through_the_detector_with_sane_diagnostics(detector
                   f"reset {d.reset_reason!r} history {d.history_size} total {d.latency_ms['total']:.1f} ms")
 
 
-def test_first_real_frame_after_a_fresh_detector_reports_first_frame(small_onnx):
+def test_first_real_frame_after_a_fresh_detector_reports_first_frame(small_onnx, real_data):
     """A new Detector's first real frame is reset with the reason "first frame"; the next posed one is not."""
     from lef_runtime import Detector
 
     detector = Detector(small_onnx)
-    frames = list(open_recording(recording_path("ouster_os1_128")).frames())
+    frames = list(open_recording(recording_path(real_data, "ouster_os1_128")).frames())
     first, second = (detector.step(f.points, f.pose, f.timestamp).diagnostics for f in frames[:2])
     assert (first.reset, first.reset_reason) == (True, "first frame")
     assert (second.reset, second.reset_reason) == (False, None)
 
 
 @pytest.mark.parametrize("name", list(RECORDINGS))
-def test_real_frames_voxelize_on_the_full_grid_with_every_point_accounted_for(name, capsys):
+def test_real_frames_voxelize_on_the_full_grid_with_every_point_accounted_for(name, capsys, real_data):
     """On the default 102.4 m grid each real frame fills >1000 pillars and its counts add up exactly."""
     grid = Grid()
-    for frame in open_recording(recording_path(name)).frames():
+    for frame in open_recording(recording_path(real_data, name)).frames():
         prepared = prepare_points(frame.points, grid)
         p = voxelize(prepared.points, grid)
         dropped = (p.dropped_nonfinite, p.dropped_out_of_range, p.dropped_point_overflow,

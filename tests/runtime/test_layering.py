@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = {"lef_runtime": ROOT / "runtime", "lef_tools": ROOT / "tools", "lef_model": ROOT / "model_src",
             "lef_export": ROOT / "export"}
 

@@ -16,7 +16,7 @@ from lef_runtime.detector import Detector
 from lef_runtime.voxelize import voxelize
 from lef_tools.parity import output_differences
 
-GOLDEN = Path(__file__).resolve().parents[1] / "golden"
+GOLDEN = Path(__file__).resolve().parents[2] / "golden"
 sys.path.insert(0, str(GOLDEN))
 from make_golden import MODEL, WEIGHTS, load_fixture, pillar_hash  # noqa: E402
 

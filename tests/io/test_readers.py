@@ -37,7 +37,6 @@ from mcap_ros1.writer import Writer as Ros1Writer
 from mcap_ros2.writer import Writer as Ros2Writer
 from scipy.spatial.transform import Rotation
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 SEP = "\n" + "=" * 80 + "\n"
 
 ROS2_TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
@@ -644,16 +643,16 @@ def test_folder_mixing_formats_and_bad_pose_line_are_refused(tmp_path):
 
 # Real recordings
 
-def real(name: str) -> Path:
-    path = REAL / name
+def real(folder: Path, name: str) -> Path:
+    path = folder / name
     if not path.exists():
         pytest.skip(f"real recording {path} is absent")
     return path
 
 
-def test_real_kitti_object_frames_have_full_clouds_unit_intensity_and_ground_near_zero():
+def test_real_kitti_object_frames_have_full_clouds_unit_intensity_and_ground_near_zero(real_data):
     """KITTI velodyne: six frames of 113k-127k points, reflectance in [0, 1], ground near z = 0 at 1.73 m."""
-    rec = open_recording(real("kitti_object/velodyne"))
+    rec = open_recording(real(real_data, "kitti_object/velodyne"))
     frames = list(rec.frames())
     assert len(frames) == 6 and rec.report.complete
     for frame in frames:
@@ -664,25 +663,25 @@ def test_real_kitti_object_frames_have_full_clouds_unit_intensity_and_ground_nea
         assert abs(edges[counts.argmax()]) < 0.1  # the ground is the most common height near the car
 
 
-def test_real_kitti_raw_timestamps_are_about_ten_hz():
+def test_real_kitti_raw_timestamps_are_about_ten_hz(real_data):
     """kitti_raw_0002: three frames timed by timestamps.txt, ~0.103 s apart, from 2011-09-26 13:02:44.317."""
-    frames = list(open_recording(real("kitti_raw_0002")).frames())
+    frames = list(open_recording(real(real_data, "kitti_raw_0002")).frames())
     start = datetime(2011, 9, 26, 13, 2, 44, 317412, tzinfo=timezone.utc).timestamp()
     assert frames[0].timestamp == pytest.approx(start, abs=1e-6)
     np.testing.assert_allclose(np.diff([f.timestamp for f in frames]), [0.103141, 0.103127], atol=1e-6)
 
 
-def test_real_nuscenes_keyframe_keeps_0_255_intensity():
+def test_real_nuscenes_keyframe_keeps_0_255_intensity(real_data):
     """nuScenes LIDAR_TOP: 34,688 points, intensity as recorded (up to 255), ring dropped."""
-    frame = next(iter(open_recording(real("nuscenes_keyframe/LIDAR_TOP.pcd.bin")).frames()))
+    frame = next(iter(open_recording(real(real_data, "nuscenes_keyframe/LIDAR_TOP.pcd.bin")).frames()))
     assert frame.points.shape == (34_688, 4) and frame.points[:, 3].max() == 255
 
 
-def test_real_ouster_poses_are_sensor_poses_moved_to_the_vehicle():
+def test_real_ouster_poses_are_sensor_poses_moved_to_the_vehicle(real_data):
     """Ouster OS1-128: the folder's poses_kitti.txt gives pose = sensor pose @ inv(sensor-to-vehicle)."""
-    rec = open_recording(real("ouster_os1_128"), sensor_height=1.3)
+    rec = open_recording(real(real_data, "ouster_os1_128"), sensor_height=1.3)
     frames = list(rec.frames())
-    sensor_poses = np.loadtxt(real("ouster_os1_128/poses_kitti.txt")).reshape(-1, 3, 4)
+    sensor_poses = np.loadtxt(real(real_data, "ouster_os1_128/poses_kitti.txt")).reshape(-1, 3, 4)
     assert len(frames) == 3 and all(1 <= f.points[:, 3].max() <= 255 for f in frames)
     lift = yaw_pose(0, 0, 0, z=1.3)
     for frame, sensor_pose in zip(frames, sensor_poses, strict=True):
@@ -690,9 +689,9 @@ def test_real_ouster_poses_are_sensor_poses_moved_to_the_vehicle():
         np.testing.assert_allclose(frame.pose, expected, atol=1e-12)
 
 
-def test_real_vls128_pcd_has_no_intensity_and_is_taken_as_vehicle_frame():
+def test_real_vls128_pcd_has_no_intensity_and_is_taken_as_vehicle_frame(real_data):
     """VLS-128 PCD (binary, x y z only): 208,680 points, zero intensity, identity extrinsic with a warning."""
-    rec = open_recording(real("velodyne_vls128.pcd"))
+    rec = open_recording(real(real_data, "velodyne_vls128.pcd"))
     frame = next(iter(rec.frames()))
     assert frame.points.shape == (208_680, 4) and not frame.points[:, 3].any()
     assert rec.report.extrinsic_source == "identity" and rec.report.warnings

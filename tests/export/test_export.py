@@ -11,9 +11,14 @@ from lef_runtime.backend import OnnxBackend
 from lef_runtime.errors import ContractVersionError
 
 
-def test_exported_file_passes_the_checker_and_carries_the_contract_metadata(small_onnx, small_model):
-    """onnx.checker accepts the file; its metadata names the contract version, grid and capacities."""
-    proto = onnx.load(str(small_onnx))
+def test_exported_file_passes_the_checker_and_carries_the_contract_metadata(small_model, tmp_path):
+    """A fresh export: onnx.checker accepts the file; its metadata names the contract version, grid and
+    capacities."""
+    from lef_export import export_model
+
+    path = tmp_path / "small.onnx"
+    export_model(small_model, path, parity_count=1)
+    proto = onnx.load(str(path))
     onnx.checker.check_model(proto, full_check=True)
     assert proto.opset_import[0].version >= 17
     props = {p.key: p.value for p in proto.metadata_props}
@@ -27,7 +32,9 @@ def test_exported_file_passes_the_checker_and_carries_the_contract_metadata(smal
 
 
 def test_onnxruntime_reproduces_torch_with_the_state_fed_back(small_onnx, small_model):
-    """Frame by frame over a simulated sequence, onnxruntime matches torch within the export tolerances."""
+    """Frame by frame over a simulated sequence, onnxruntime on the committed tests/fixtures/small.onnx
+    matches torch on the current `small_model` within the export tolerances: the fixture the torch-free
+    tests use is still the export of the current model code (else: tests/fixtures/make_small_onnx.py)."""
     from lef_export.onnx_export import check_parity, parity_frames
 
     parity = check_parity(small_model, small_onnx, parity_frames(small_model, 4, seed=5))

@@ -94,7 +94,7 @@ def test_the_shipped_plan_is_valid_and_builds_each_variant(tmp_path):
     """experiments/ablations.json names real variants; each builds the model it claims."""
     from pathlib import Path
 
-    plan = load_plan(Path(__file__).resolve().parents[1] / "experiments" / "ablations.json")
+    plan = load_plan(Path(__file__).resolve().parents[2] / "experiments" / "ablations.json")
     configs = {run["name"]: model_config(plan, run) for run in plan["runs"]}
     assert configs["stacking_3"].fusion == "early_to_early" and configs["lef_cross"].attention == "cross"
     assert not configs["lef_no_calibration"].calibration
