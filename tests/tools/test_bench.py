@@ -8,9 +8,11 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from lef_tools.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
 from lef_tools.cli import main
 from lef_tools.sim import SimConfig
+from model_fixtures import SMALL_GRID
 
 SMALL_SIM = SimConfig(beams=16, azimuth_steps=400)  # ~5k points a frame: the small model's grid is 12.8 m
 HISTORIES = (1, 2)
@@ -83,7 +85,10 @@ def test_detector_section_has_ordered_stage_percentiles_fps_memory_and_tokens(re
         assert 0 < p["p50"] <= p["p90"]
     assert d["latency_ms"]["graph"]["p50"] < d["latency_ms"]["total"]["p90"]
     assert d["fps"] > 0 and d["peak_rss_mib"] > 10 and d["pillars_per_frame"] > 0
-    assert d["history_tokens_per_step"] >= 0
+    tokens = d["history_tokens_per_step"]
+    assert 0 <= tokens <= SMALL_GRID.history_size  # the state's capacity K
+    ratio = d["pillars_per_history_token"]
+    assert ratio == pytest.approx(d["pillars_per_frame"] / tokens) if tokens else ratio is None
     assert [row["history"] for row in d["by_history"]] == list(HISTORIES)
     assert all(row["latency_ms"]["total"]["p50"] > 0 for row in d["by_history"])
 
@@ -114,7 +119,7 @@ def test_torch_section_ratio_is_torch_over_onnxruntime_graph_p50(report):
     """PyTorch eager and onnxruntime ran the same timed frames in turn; the ratio of their graph p50s is
     the reported one."""
     t = report["torch"]
-    assert t["same_grid"] and t["frames"] == 3 and t["torch"].startswith("2.")
+    assert t["same_grid"] and t["frames"] == 3 and t["torch"] == torch.__version__
     assert t["onnxruntime_graph_p50_ms"] > 0 and t["torch_graph_p50_ms"] > 0
     ratio = t["torch_graph_p50_ms"] / t["onnxruntime_graph_p50_ms"]
     assert t["torch_over_onnxruntime"] == pytest.approx(ratio)
