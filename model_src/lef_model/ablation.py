@@ -31,14 +31,14 @@ from lef_runtime.errors import InputError
 from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_tools.evaluation import check_seeds, ground_truth_of, run_sequence
 from lef_tools.metrics import SPEED_BUCKETS, evaluate
+from lef_tools.progress import Progress, quiet
 from lef_tools.sim import simulate_sequence
 from lef_tools.stacking import stack_sweeps
-from tqdm import tqdm
 
 from .backend import TorchBackend
 from .checkpoint import load_checkpoint
 from .config import ModelConfig, default_config, variant_config
-from .train import TrainConfig, train
+from .train import StepCallback, TrainConfig, train
 
 SCORE_THRESHOLD = 0.05  # every run is scored on its detections above this (as `lef eval --score-threshold`)
 COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens")
@@ -90,9 +90,9 @@ def run_folder(out_dir: Path, run: dict, seed: int) -> Path:
     return out_dir / "runs" / f"{run['name']}-seed{seed}"
 
 
-def train_run(plan: dict, run: dict, seed: int, out_dir: Path) -> Path:
+def train_run(plan: dict, run: dict, seed: int, out_dir: Path, on_step: StepCallback | None = None) -> Path:
     """Train one variant (or resume it); the path of its checkpoint."""
-    return train(train_config(plan, run, seed), run_folder(out_dir, run, seed))
+    return train(train_config(plan, run, seed), run_folder(out_dir, run, seed), on_step=on_step)
 
 
 def _predictions(out: dict[str, np.ndarray], threshold: float) -> dict:
@@ -101,7 +101,8 @@ def _predictions(out: dict[str, np.ndarray], threshold: float) -> dict:
 
 
 def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history: int | None = None,
-                        stride: int = 1, start: int = 0, lenient_iou: list[float] | None = None) -> dict:
+                        stride: int = 1, start: int = 0, lenient_iou: list[float] | None = None,
+                        progress: Progress = quiet) -> dict:
     """Score a checkpoint on the validation sequences.
 
     history None: the recurrent loop over whole sequences (stacking: its trained number of frames).
@@ -117,7 +118,7 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
     detector = None if stacking else Detector(backend, score_threshold=SCORE_THRESHOLD)
     gts, preds, tokens = [], [], []
     began = time.monotonic()
-    for seed in tqdm(seeds, desc=f"eval {checkpoint.parent.name} h={history}", unit="seq", leave=False):
+    for seed in progress(seeds, f"eval {checkpoint.parent.name} h={history}", len(seeds), "seq"):
         if history is None and not stacking:  # the deployed loop over the whole sequence
             run = run_sequence(detector, seed, frames)
             gts += run.ground_truth
@@ -162,7 +163,8 @@ def _metric(results: dict, column: str, level: str = "LEVEL_2") -> dict[str, flo
     raise ValueError(column)
 
 
-def run_plan(plan_path: str | Path, out_dir: str | Path) -> dict:
+def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = quiet,
+             on_step: StepCallback | None = None) -> dict:
     """Train and evaluate every run of the plan; write results.json and RESULTS.md into out_dir."""
     plan = load_plan(plan_path)
     out = Path(out_dir)
@@ -176,15 +178,17 @@ def run_plan(plan_path: str | Path, out_dir: str | Path) -> dict:
         entry = results["runs"].setdefault(run["name"], {"seeds": {}})
         for seed in run.get("seeds", [0]):
             began = time.monotonic()
-            ckpt = train_run(plan, run, seed, out)
+            ckpt = train_run(plan, run, seed, out, on_step)
             trained_s = time.monotonic() - began
             lenient = ev.get("lenient_iou")
             scores = {"train_seconds_this_call": trained_s,
-                      "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient))}
+                      "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
+                                                           progress=progress))}
             if run["name"] in needs_history:
                 start, stride = max(histories, default=0), ev.get("stride", 1)
                 scores["by_history"] = {
-                    str(h): _summary(evaluate_checkpoint(ckpt, seeds, frames, h, stride, start, lenient))
+                    str(h): _summary(evaluate_checkpoint(ckpt, seeds, frames, h, stride, start, lenient,
+                                                         progress))
                     for h in histories}
             entry["seeds"][str(seed)] = scores
             (out / "results.json").write_text(json.dumps(results, indent=2))

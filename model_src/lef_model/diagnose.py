@@ -26,8 +26,8 @@ from lef_runtime.iou import iou_3d
 from lef_runtime.postprocess import nms_bev
 from lef_tools.evaluation import ground_truth_of
 from lef_tools.metrics import LEVEL_1_MIN_POINTS, evaluate
+from lef_tools.progress import Progress, quiet
 from lef_tools.sim import SimConfig, iter_sequence
-from tqdm import tqdm
 
 from .backend import TorchBackend
 from .heads import decode_boxes, top_boxes
@@ -75,7 +75,8 @@ def _centre_cells(grid: c.Grid, boxes: np.ndarray) -> np.ndarray:
                      np.floor((boxes[:, 0] - grid.x_min) / grid.voxel_size)], axis=1).astype(np.int64)
 
 
-def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) -> dict:
+def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, progress: Progress = quiet
+             ) -> dict:
     """The swap test, the centre-cell coverage and the centre error by distance, per class. JSON-ready."""
     torch.set_num_threads(threads)
     g = model.cfg.grid
@@ -86,10 +87,9 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2) ->
     covered = {name: {"objects": 0, "pillars": 0, "tokens": 0} for name in names}
     errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
     parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
-    for seed in tqdm(seeds, desc="sequences", unit="seq"):
+    for seed in progress(seeds, "sequences", len(seeds), "seq"):
         detector.reset()
-        for frame in tqdm(iter_sequence(seed, frames, SimConfig()), total=frames, desc=f"seed {seed}",
-                          leave=False, unit="frame"):
+        for frame in progress(iter_sequence(seed, frames, SimConfig()), f"seed {seed}", frames, "frame"):
             detector.step(frame.points, frame.pose, frame.timestamp)
             gt = ground_truth_of(frame, g)
             truth.append(gt)

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -15,7 +16,6 @@ import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
-from tqdm import tqdm
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -104,8 +104,13 @@ def _device(name: str) -> torch.device:
     return device
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
-    """Train into out_dir (checkpoint `last.pt`, `log.jsonl`); resume from `last.pt` if present."""
+StepCallback = Callable[[int, int, dict[str, float]], None]  # (step done, last step, losses) after each step
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: StepCallback | None = None
+          ) -> Path:
+    """Train into out_dir (checkpoint `last.pt`, `log.jsonl`); resume from `last.pt` if present.
+    on_step(step, last_step, losses) is called on rank 0 after each optimiser step (the CLI's progress)."""
     out_dir = Path(out_dir)
     rank, world = _distributed()
     torch.set_num_threads(cfg.threads)
@@ -135,7 +140,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
     full = cfg.model.grid
     start = time.monotonic()
     last_step = min(cfg.steps, cfg.stop_step) if cfg.stop_step else cfg.steps
-    bar = tqdm(total=last_step, initial=step, disable=rank != 0, desc="train", unit="step")
     sampler, sampler_id = None, -1
     while step < last_step:
         opt.zero_grad(set_to_none=True)
@@ -168,9 +172,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
         step += 1
-        bar.update(1)
-        bar.set_postfix(loss=f"{totals['loss']:.3f}", seg=f"{totals['seg']:.3f}",
-                        center=f"{totals['center']:.3f}", box=f"{totals['box']:.3f}")
+        if on_step is not None and rank == 0:
+            on_step(step, last_step, totals)
         out_of_time = cfg.time_budget_min > 0 and time.monotonic() - start > cfg.time_budget_min * 60
         if world > 1:  # every process stops at the same step
             flag = torch.tensor([float(out_of_time)], device=device)
@@ -185,7 +188,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True) -> Path:
                                 optimizer=opt.state_dict(), step=step)
         if out_of_time:
             break
-    bar.close()
     if world > 1:
         dist.barrier()
     return ckpt_path

@@ -39,6 +39,7 @@ from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.voxelize import graph_inputs, voxelize
 
+from .progress import Say, silent
 from .sim import SimConfig, iter_sequence
 from .stacking import stack_sweeps
 from .timing import RawFrame, loop_stats, stage_percentiles
@@ -80,10 +81,6 @@ def run_isolated(fn: Callable[..., dict], *args: Any, isolate: bool = True) -> d
         return {**_measured(fn, args), "isolated": False}
     with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
         return {**pool.submit(_measured, fn, args).result(), "isolated": True}
-
-
-def _progress(message: str) -> None:
-    print(f"lef bench: {message}", file=sys.stderr, flush=True)
 
 
 def machine_info(threads: int) -> dict:
@@ -325,9 +322,10 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
               variants_ap: bool = False, variants_dir: str | os.PathLike | None = None,
               torch: bool = False, checkpoint: str | os.PathLike | None = BUNDLED_CHECKPOINT,
               histories: Sequence[int] = HISTORIES, sim_config: SimConfig | None = None,
-              isolate: bool = True) -> dict:
+              isolate: bool = True, say: Say = silent) -> dict:
     """Every section asked for, JSON-ready: machine, detector (with matmul and MACs), and optionally
-    real, torch, stacking, variants. Each section's dict carries "peak_rss_mib" (see the module doc)."""
+    real, torch, stacking, variants. Each section's dict carries "peak_rss_mib" (see the module doc).
+    say(message) hears what the run is doing (the CLI prints it on stderr)."""
     if frames < 1 or warmup < 0:
         raise InputError("frames/warmup", "frames >= 1 and warmup >= 0", f"{frames}/{warmup}")
     if min(histories, default=1) < 1:
@@ -336,28 +334,28 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
     grid = OnnxBackend(model_path, threads=threads).metadata.grid
     count = max(warmup + frames, max(histories, default=0) + 1)
     report: dict[str, Any] = {"machine": machine_info(threads), "model": model_path}
-    _progress(f"simulating {count} frames of validation sequence {BENCH_SEED}")
+    say(f"simulating {count} frames of validation sequence {BENCH_SEED}")
     sequence = standard_frames(count, BENCH_SEED, sim_config)
     config = sim_config or SimConfig()
     report["sequence"] = {"seed": BENCH_SEED, "beams": len(config.beam_elevations_deg()),
                           "frames": frames, "warmup": warmup}
-    _progress(f"Detector loop: {warmup} warm-up + {frames} timed frames, then LEF after "
+    say(f"Detector loop: {warmup} warm-up + {frames} timed frames, then LEF after "
               f"{list(histories)} frames of history")
     detector = run_isolated(detector_loop, model_path, sequence, warmup, frames, threads, tuple(histories),
                             True, isolate=isolate)
     report["detector"] = detector
-    _progress("counting multiply-adds and timing the reference matrix product")
+    say("counting multiply-adds and timing the reference matrix product")
     report["arithmetic"] = arithmetic(model_path, detector.pop("graph_inputs"), threads,
                                       detector["latency_ms"]["graph"]["p50"])
     if real is not None:
-        _progress(f"reading {real}")
+        say(f"reading {real}")
         report["real"] = run_isolated(real_loop, model_path, str(real), frames, warmup, threads,
                                       isolate=isolate)
     if torch:
         if checkpoint is None or not Path(checkpoint).is_file():
             report["torch"] = {"skipped": f"no checkpoint at {checkpoint}"}
         else:
-            _progress(f"PyTorch eager on {checkpoint}")
+            say(f"PyTorch eager on {checkpoint}")
             try:
                 from lef_export.bench_torch import torch_loop  # the train extra
 
@@ -369,10 +367,10 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
                 report["torch"] = torch_section(eager, grid)
     if stacking:
         report["stacking"] = stacking_section(model_path, grid, sequence, histories, frames, threads,
-                                              checkpoint, isolate)
+                                              checkpoint, isolate, say)
     if variants or variants_ap:
         report["variants"] = variants_section(model_path, sequence[:warmup + frames], warmup, threads,
-                                              variants_dir, variants_ap, isolate)
+                                              variants_dir, variants_ap, isolate, say)
     return report
 
 
@@ -412,7 +410,8 @@ def stacking_capacity(pillars: int, grid: c.Grid) -> int:
 
 
 def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], histories: Sequence[int],
-                     repeats: int, threads: int, checkpoint: str | os.PathLike | None, isolate: bool) -> dict:
+                     repeats: int, threads: int, checkpoint: str | os.PathLike | None, isolate: bool,
+                     say: Say = silent) -> dict:
     """Point stacking (the same backbone, random weights) at each history length: latency, peak memory,
     drops; next to LEF's latency after as many frames of state. Every length ends on the same current
     frame, sequence[max(histories)], as LEF's rows do. Stacked sweeps fill more pillars than one
@@ -430,20 +429,21 @@ def stacking_section(model: str, grid: c.Grid, sequence: Sequence[RawFrame], his
             pillars = stacked_pillars(frames, grid)
             capacity = stacking_capacity(pillars, grid)
             path = Path(tmp) / f"early_to_early_{h}.onnx"
-            _progress(f"point stacking, {h} frames of history: exporting with P = {capacity} "
+            say(f"point stacking, {h} frames of history: exporting with P = {capacity} "
                       f"({pillars} stacked pillars; {source})")
             export_stacking(base, path, capacity)
-            _progress(f"point stacking: {h} frames of history + the current one")
+            say(f"point stacking: {h} frames of history + the current one")
             row = run_isolated(stacking_step, str(path), frames, repeats, threads, isolate=isolate)
             rows.append({**row, "max_pillars": capacity})
     return {"architecture": source, "headroom": STACKING_HEADROOM, "by_history": rows}
 
 
 def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, threads: int,
-                     out_dir: str | os.PathLike | None, with_ap: bool, isolate: bool) -> dict:
+                     out_dir: str | os.PathLike | None, with_ap: bool, isolate: bool,
+                     say: Say = silent) -> dict:
     """fp16 and int8 graphs: file size and Detector latency; their AP only with with_ap (else the command)."""
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="lef-bench-variants-"))
-    _progress(f"writing fp16 and int8 variants into {out}")
+    say(f"writing fp16 and int8 variants into {out}")
     from lef_export.variants import make_variants  # onnx, from the train extra
 
     made = {"fp32": {"path": model}, **make_variants(model, out)}
@@ -453,7 +453,7 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
         entry["file_mib"] = os.path.getsize(entry["path"]) / 2**20
         entry["eval_command"] = (f"lef eval --model {entry['path']} --seeds {AP_SEEDS[0]}-{AP_SEEDS[-1]} "
                                  f"--frames {AP_FRAMES} --score-threshold {AP_SCORE_THRESHOLD}")
-        _progress(f"variant {name}: Detector loop")
+        say(f"variant {name}: Detector loop")
         try:
             entry["loop"] = run_isolated(detector_loop, entry["path"], sequence, warmup,
                                          len(sequence) - warmup, threads, isolate=isolate)
@@ -464,7 +464,7 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
 
         for name, entry in made.items():
             if "loop" in entry:
-                _progress(f"variant {name}: evaluating on seeds {list(AP_SEEDS)}")
+                say(f"variant {name}: evaluating on seeds {list(AP_SEEDS)}")
                 report = evaluate_model(entry["path"], AP_SEEDS, AP_FRAMES, threads,
                                         score_threshold=AP_SCORE_THRESHOLD)
                 entry["ap"] = ap_summary(report["results"])

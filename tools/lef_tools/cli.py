@@ -17,6 +17,8 @@ from pathlib import Path
 
 from lef_runtime.errors import LefError
 
+from .progress import bars, to_stderr
+
 FAILED, USAGE, INCOMPLETE = 1, 2, 3  # exit codes (0: done)
 
 
@@ -108,9 +110,26 @@ def _run_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
         cfg = replace(cfg, stop_step=args.stop_step)
-    path = train(cfg, args.output, resume=not args.no_resume)
+    path = train(cfg, args.output, resume=not args.no_resume, on_step=_train_bar())
     print(f"checkpoint: {path}")
     return 0
+
+
+def _train_bar():
+    """An `on_step` callback drawing the training progress bar with the losses on stderr."""
+    from tqdm import tqdm
+
+    bar = None
+
+    def on_step(step: int, last_step: int, losses: dict[str, float]) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=last_step, initial=step - 1, desc="train", unit="step")
+        bar.update(1)
+        bar.set_postfix({k: f"{losses[k]:.3f}" for k in ("loss", "seg", "center", "box") if k in losses})
+        if step == last_step:
+            bar.close()
+    return on_step
 
 
 def _add_export(p: argparse.ArgumentParser) -> None:
@@ -148,7 +167,10 @@ def _run_ablate(args: argparse.Namespace) -> int:
     _train_extra("ablate")
     from lef_model.ablation import rewrite_tables, run_plan
 
-    (rewrite_tables if args.tables_only else run_plan)(args.plan, args.output)
+    if args.tables_only:
+        rewrite_tables(args.plan, args.output)
+    else:
+        run_plan(args.plan, args.output, progress=bars, on_step=_train_bar())
     print(f"wrote {Path(args.output) / 'RESULTS.md'} and results.json")
     return 0
 
@@ -162,13 +184,11 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
 
 def _run_simulate(args: argparse.Namespace) -> int:
     from lef_runtime.io.mcap_out import write_sequence_mcap
-    from tqdm import tqdm
 
     from .sim import Sequence, SimConfig, iter_sequence
 
     config = SimConfig()
-    frames = list(tqdm(iter_sequence(args.seed, args.frames, config), total=args.frames, desc="simulate",
-                       unit="frame"))
+    frames = list(bars(iter_sequence(args.seed, args.frames, config), "simulate", args.frames, "frame"))
     counts = write_sequence_mcap(Sequence(seed=args.seed, config=config, frames=frames), args.output)
     print(f"wrote {args.output}: {counts}")
     return 0
@@ -198,7 +218,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     from .demo import format_summary, run_demo
 
     summary = run_demo(args.output, seed=args.seed, frames=args.frames, model=args.model,
-                       threads=args.threads)
+                       threads=args.threads, progress=bars)
     if args.json:
         _print_json(summary)
     else:
@@ -237,7 +257,7 @@ def _run_detect(args: argparse.Namespace) -> int:
                          points_topic=args.points_topic, pose_topic=args.pose_topic, extrinsic=args.extrinsic,
                          sensor_height=args.sensor_height, pose_file=args.pose_file,
                          score_threshold=args.score_threshold, nms_iou=args.nms_iou, model=args.model,
-                         threads=args.threads, spin=args.spin)
+                         threads=args.threads, spin=args.spin, progress=bars)
     if args.json:
         _print_json(summary)
     else:
@@ -291,7 +311,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
         model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
-                            score_threshold=args.score_threshold)
+                            score_threshold=args.score_threshold, progress=bars)
     if args.output:
         write_json(args.output, report)
     if args.json:
@@ -323,7 +343,8 @@ def _run_diagnose(args: argparse.Namespace) -> int:
     from .evaluation import parse_seeds, write_json
 
     path = args.checkpoint or str(SHIPPED)
-    report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads)
+    report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads,
+                      progress=bars)
     report["settings"]["checkpoint"] = path
     if args.output:
         write_json(args.output, report)
@@ -360,7 +381,7 @@ def _run_bench(args: argparse.Namespace) -> int:
                        real=args.real, stacking=args.stacking or bool(args.plot), variants=args.variants,
                        variants_ap=args.variants_ap,
                        variants_dir=args.variants_dir, torch=args.torch,
-                       checkpoint=args.checkpoint or BUNDLED_CHECKPOINT)
+                       checkpoint=args.checkpoint or BUNDLED_CHECKPOINT, say=to_stderr("lef bench"))
     if args.plot:
         report["plot"] = str(plot_history(report, args.plot))
     if args.json:

@@ -29,6 +29,7 @@ from .evaluation import (
     write_json,
 )
 from .metrics import evaluate
+from .progress import Progress, quiet
 from .sim import Frame, SimConfig
 
 DEFAULT_SEED = 7  # a validation seed (training uses seeds >= 1,000,000)
@@ -37,7 +38,8 @@ OUTPUT_NAMES = {"mcap": "demo.mcap", "jsonl": "detections.jsonl", "bev": "bev.pn
 
 
 def run_demo(out_dir: str | os.PathLike = "lef-demo", *, seed: int = DEFAULT_SEED,
-             frames: int = DEFAULT_FRAMES, model: str | os.PathLike | None = None, threads: int = 2) -> dict:
+             frames: int = DEFAULT_FRAMES, model: str | os.PathLike | None = None, threads: int = 2,
+             progress: Progress = quiet) -> dict:
     """Simulate sequence `seed` (`frames` frames), run the model over it, write the four outputs into
     `out_dir` (created) and return the summary: frame statistics (latency p50/p90 per stage, detections,
     resets, history tokens, pillars), the sequence's AP per class and level, the settings and the
@@ -74,7 +76,7 @@ def run_demo(out_dir: str | os.PathLike = "lef-demo", *, seed: int = DEFAULT_SEE
                          class_names=detections.class_names, extent=extent,
                          title=f"lef demo: seed {seed}, frame {index}")
 
-        run = run_sequence(detector, seed, frames, config=config, on_frame=write_frame)
+        run = run_sequence(detector, seed, frames, config=config, on_frame=write_frame, progress=progress)
 
     results = evaluate(run.ground_truth, run.predictions)
     summary = {

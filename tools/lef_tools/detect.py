@@ -22,10 +22,10 @@ from lef_runtime.io.mcap_out import McapWriter
 from lef_runtime.io.mcap_reader import McapRecording
 from lef_runtime.io.readers import RecordedFrame, Recording, open_recording
 from scipy.spatial.transform import Rotation
-from tqdm import tqdm
 
 from .bev import draw_bev, grid_extent
 from .evaluation import format_stats, frame_stats, model_name
+from .progress import Progress, quiet
 
 POINTS_TOPIC, POSE_TOPIC, DETECTIONS_TOPIC = "/lef/points", "/lef/pose", "/lef/detections"
 FILE_VEHICLE_FRAME = "base_link"  # the vehicle frame named for point cloud files, which carry none
@@ -113,7 +113,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
                extrinsic: str | np.ndarray | None = None, sensor_height: float | None = None,
                pose_file: str | os.PathLike | None = None, score_threshold: float | None = None,
                nms_iou: float | None = None, model: str | os.PathLike | None = None,
-               threads: int = 2, spin: bool = False) -> dict:
+               threads: int = 2, spin: bool = False, progress: Progress = quiet) -> dict:
     """Detect in every frame of a recording (anything `open_recording` reads) and write the outputs.
 
     extrinsic: a 4x4 sensor-to-vehicle matrix, or the text `parse_extrinsic` reads. Returns the summary,
@@ -138,7 +138,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
     with ExitStack() as stack:
         lines = stack.enter_context(JsonlWriter(jsonl_path)) if jsonl_path else None
         writer: McapWriter | None = None
-        for frame in tqdm(recording.frames(), total=expected_frames(recording), desc="detect", unit="frame"):
+        for frame in progress(recording.frames(), "detect", expected_frames(recording), "frame"):
             frames_read += 1
             no_pose += frame.pose is None
             if frame.frame_id not in vehicles:

@@ -20,9 +20,9 @@ from lef_runtime.contract import Grid
 from lef_runtime.detector import Detections, Detector, Diagnostics
 from lef_runtime.errors import InputError, OutputError
 from lef_runtime.io.jsonl import to_jsonable
-from tqdm import tqdm
 
 from .metrics import evaluate
+from .progress import Progress, quiet
 from .sim import Frame, SimConfig, iter_sequence
 from .timing import percentiles
 
@@ -84,16 +84,15 @@ def ground_truth_of(frame: Frame, grid: Grid) -> dict:
 
 
 def run_sequence(detector: Detector, seed: int, num_frames: int, *, config: SimConfig | None = None,
-                 on_frame: FrameSink | None = None) -> SequenceRun:
-    """Run `detector` over the simulated sequence `seed` frame by frame (progress bar on stderr), calling
+                 on_frame: FrameSink | None = None, progress: Progress = quiet) -> SequenceRun:
+    """Run `detector` over the simulated sequence `seed` frame by frame (through `progress`), calling
     `on_frame(index, frame, detections)` after each step where given. A detector that has run frames
     before is reset first, so every sequence starts with an empty history."""
     if detector.state.timestamp is not None:
         detector.reset()
     ground_truth, predictions, diagnostics = [], [], []
     frames = iter_sequence(seed, num_frames, config or SimConfig())
-    for index, frame in enumerate(tqdm(frames, total=num_frames, desc=f"seed {seed}", unit="frame",
-                                       leave=False)):
+    for index, frame in enumerate(progress(frames, f"seed {seed}", num_frames, "frame")):
         detections = detector.step(frame.points, frame.pose, frame.timestamp)
         ground_truth.append(ground_truth_of(frame, detector.grid))
         predictions.append({"boxes": detections.boxes, "labels": detections.labels,
@@ -181,7 +180,8 @@ def format_stats(stats: dict) -> str:
 
 
 def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAULT_SEEDS, frames: int = 50,
-                   threads: int = 2, *, score_threshold: float | None = None) -> dict:
+                   threads: int = 2, *, score_threshold: float | None = None,
+                   progress: Progress = quiet) -> dict:
     """Run the model over the simulated validation sequences `seeds` of `frames` frames each and score it.
 
     model: a .onnx path, None for the bundled model, or a backend (`lef eval --checkpoint`: the PyTorch
@@ -194,7 +194,8 @@ def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAU
         raise InputError("frames", "at least 1", str(frames))
     on_file = model is None or isinstance(model, (str, os.PathLike))  # else a backend, threads its own
     detector = Detector(model, threads=threads if on_file else None, score_threshold=score_threshold)
-    runs = [run_sequence(detector, seed, frames) for seed in tqdm(seeds, desc="sequences", unit="seq")]
+    runs = [run_sequence(detector, seed, frames, progress=progress)
+            for seed in progress(seeds, "sequences", len(seeds), "seq")]
     results = evaluate([g for run in runs for g in run.ground_truth],
                        [p for run in runs for p in run.predictions])
     grid = detector.grid
