@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
+from lef_runtime.errors import InputError
 from lef_runtime.iou import iou_3d
 from lef_runtime.postprocess import nms_bev
 from lef_tools.evaluation import ground_truth_of
@@ -75,15 +76,22 @@ def _centre_cells(grid: c.Grid, boxes: np.ndarray) -> np.ndarray:
                      np.floor((boxes[:, 0] - grid.x_min) / grid.voxel_size)], axis=1).astype(np.int64)
 
 
-def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, progress: Progress = quiet
-             ) -> dict:
-    """The swap test, the centre-cell coverage and the centre error by distance, per class. JSON-ready."""
+def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, progress: Progress = quiet,
+             alphas: Sequence[float] = ()) -> dict:
+    """The swap test, the centre-cell coverage and the centre error by distance, per class. JSON-ready.
+
+    alphas: also rescore every frame's boxes with the IoU-aware score at each alpha (the same for every
+    class), without and with NMS: the sweep that chooses the alpha a model ships with
+    (`python -m lef_model.checkpoint SRC DST a,b,c`)."""
+    if alphas and model.heads.iou is None:
+        raise InputError("alphas", "a model with an IoU head", "a model without one")
     torch.set_num_threads(threads)
     g = model.cfg.grid
     recorder = Recorder(model)
     detector = Detector(recorder, score_threshold=model.cfg.min_box_score)
     names = g.class_names
     truth, predicted = [], {v: [] for v in VARIANTS}
+    swept = {(a, nms): [] for a in alphas for nms in (False, True)}
     covered = {name: {"objects": 0, "pillars": 0, "tokens": 0} for name in names}
     errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
     parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
@@ -108,6 +116,11 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
                                   ("target_heat_net_box", target_heat, reg),
                                   ("target_heat_target_box", target_heat, targets.regression)):
                 predicted[variant].append(select_boxes(model, out, h, r, rescore=False))
+            for a in alphas:
+                got = select_boxes(model, out, heat, reg, True, (a,) * len(names))
+                swept[(a, False)].append(got)
+                order = nms_bev(got["boxes"], got["scores"], got["labels"], NMS_IOU)
+                swept[(a, True)].append({k: v[order] for k, v in got.items()})
             _coverage(g, recorder.inputs, out, gt, covered)
             _centre_errors(g, out, targets, labels, errors)
             _part_errors(g, out, targets, gt, parts)
@@ -115,6 +128,13 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
                            "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
               "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {},
               "at_the_centre_token": {}}
+    if alphas:
+        report["alpha_sweep"] = []
+        for (a, nms), preds in swept.items():
+            results = evaluate(truth, preds)["classes"]
+            report["alpha_sweep"].append({"alpha": a, "nms": nms, **{
+                n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"], "num_gt": results[n]["LEVEL_1"]["num_gt"]}
+                for n in names}})
     for variant, preds in predicted.items():
         results = evaluate(truth, preds)["classes"]
         report["swap"][variant] = {n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"],
@@ -227,4 +247,11 @@ def format_report(report: dict) -> str:
                      f"{r['log_width']:>8.3f}{r['log_height']:>8.3f}{r['heading_deg']:>9.1f}{r['iou_3d']:>6.2f}"
                      f"{100 * r['iou_3d_at_least_0.7']:>6.0f}%"
                      f"{100 * r['iou_3d_true_centre_at_least_0.7']:>7.0f}%")
+    if report.get("alpha_sweep"):
+        lines += ["", f"LEVEL_1 3D AP (%) with the IoU-aware score heat^(1-a) * iou^a, without and with "
+                  f"rotated-BEV NMS at {report['settings']['nms_iou']}",
+                  f"{'alpha':>6}{'nms':>5}" + "".join(f"{n:>12}" for n in names)]
+        for row in report["alpha_sweep"]:
+            lines.append(f"{row['alpha']:>6}{'on' if row['nms'] else 'off':>5}"
+                         + "".join(f"{100 * (row[n]['ap_3d'] or 0):>12.1f}" for n in names))
     return "\n".join(lines)

@@ -112,10 +112,10 @@ def session_options(threads: int = 2, spin: bool = False) -> ort.SessionOptions:
     optimisation, errors-only logging. spin: idle intra-op threads spin-wait for the next parallel
     section (onnxruntime's session.intra_op.allow_spinning) instead of sleeping.
 
-    Off by default. On the 2-core development machine (experiments/loaded_host.py, the Detector
-    loop): with the CPU otherwise idle, spinning made a step 1.04-1.12x faster; with one or two other
-    busy processes on the CPU it made it 1.4-1.7x slower. Spinning threads also take CPU time from
-    whatever runs next, PyTorch included when the two are timed in turn.
+    Off by default. On the 2-core development machine (the loaded-host study in docs/performance.md,
+    the Detector loop): with the CPU otherwise idle, spinning made a step 1.04-1.12x faster; with one
+    or two other busy processes on the CPU it made it 1.4-1.7x slower. Spinning threads also take CPU
+    time from whatever runs next, PyTorch included when the two are timed in turn.
     """
     if not isinstance(threads, int) or threads < 1:
         raise InputError("threads", "a positive int", repr(threads))

@@ -9,7 +9,7 @@ from lef_model.diagnose import VARIANTS, diagnose, format_report
 
 @pytest.fixture(scope="module")
 def report() -> dict:
-    return diagnose(load_checkpoint(SHIPPED)[0], [0], 3, threads=1)
+    return diagnose(load_checkpoint(SHIPPED)[0], [0], 3, threads=1, alphas=(0.0, 1.0))
 
 
 def test_the_targets_through_the_graph_selection_find_almost_every_object(report):
@@ -31,5 +31,15 @@ def test_diffusion_gives_more_centre_cells_a_token_than_the_pillars_alone(report
 def test_the_report_prints_every_table(report):
     text = format_report(report)
     for needle in ("net_heat_target_box", "centre cell has a token", "by distance from the centre",
-                   "centre token"):
+                   "centre token", "IoU-aware score"):
         assert needle in text
+
+
+def test_the_alpha_sweep_scores_each_alpha_with_and_without_nms_and_alpha_0_is_the_plain_heatmap(report):
+    """alpha 0 ranks by the heatmap alone: the network's boxes as the swap test's net_heat_net_box."""
+    rows = report["alpha_sweep"]
+    assert [(r["alpha"], r["nms"]) for r in rows] == [(0.0, False), (0.0, True), (1.0, False), (1.0, True)]
+    plain = report["swap"]["net_heat_net_box"]
+    for name in ("vehicle", "pedestrian"):
+        assert rows[0][name]["num_gt"] == plain[name]["num_gt"] > 0
+        assert rows[0][name]["ap_3d"] == pytest.approx(plain[name]["ap_3d"])

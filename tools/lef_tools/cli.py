@@ -332,7 +332,16 @@ def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0-3", help="validation seeds (default 0-3)")
     p.add_argument("--frames", type=COUNT, default=20, help="frames per sequence (default 20)")
     p.add_argument("--threads", type=COUNT, default=2, help="torch threads (default 2)")
+    p.add_argument("--alphas", type=_alphas, default=(),
+                   help="also sweep the IoU-aware score's alpha over these values, e.g. 0,0.25,0.5,0.75,1, "
+                   "without and with NMS (choose the shipped alpha on seeds apart from the model card's)")
     _add_output(p, "also write the JSON report to this file")
+
+
+def _alphas(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated alphas in [0, 1] ("" = none)."""
+    parse = _number(float, 0.0, 1.0)
+    return tuple(parse(v) for v in text.split(",")) if text.strip() else ()
 
 
 def _run_diagnose(args: argparse.Namespace) -> int:
@@ -344,7 +353,7 @@ def _run_diagnose(args: argparse.Namespace) -> int:
 
     path = args.checkpoint or str(SHIPPED)
     report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads,
-                      progress=bars)
+                      progress=bars, alphas=args.alphas)
     report["settings"]["checkpoint"] = path
     if args.output:
         write_json(args.output, report)
