@@ -1,15 +1,10 @@
-"""Write a metrics summary into an exported model's `lef.training` metadata (the graph is untouched).
-
-    python -m lef_export.annotate MODEL.onnx EVAL.json [EVAL_NAME]
-
-EVAL.json is what `lef eval --json -o` writes; its LEVEL_1/LEVEL_2 3D AP and APH per class join the
-existing training summary under `metrics` (or `metrics_<EVAL_NAME>`).
-"""
+"""`lef annotate`: write a metrics summary into an exported model's `lef.training` metadata (the graph is
+untouched). EVAL.json is what `lef eval -o` writes; its LEVEL_1/LEVEL_2 3D AP and APH per class join the
+existing training summary under `metrics` (or `metrics_<name>`)."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import onnx
@@ -40,11 +35,8 @@ def annotate(path: str | Path, key: str, value: dict) -> None:
     seal(path)
 
 
-def main(argv: list[str]) -> None:
-    model, eval_json = argv[0], argv[1]
-    key = f"metrics_{argv[2]}" if len(argv) > 2 else "metrics"
+def annotate_with_eval(model: str | Path, eval_json: str | Path, name: str | None = None) -> str:
+    """Annotate `model` with the summary of `eval_json`; returns the metadata key written."""
+    key = f"metrics_{name}" if name else "metrics"
     annotate(model, key, metrics_summary(json.loads(Path(eval_json).read_text())))
-
-
-if __name__ == "__main__":
-    main(sys.argv[1:])
+    return key

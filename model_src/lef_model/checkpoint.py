@@ -60,8 +60,3 @@ def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None 
         shipped["model_config"] = {**shipped["model_config"], "iou_alpha": tuple(iou_alpha)}
     torch.save(shipped, out)
 
-
-if __name__ == "__main__":  # python -m lef_model.checkpoint runs/lef/last.pt weights/lef.pt [0.5,0.5,0.5]
-    import sys
-
-    ship(sys.argv[1], sys.argv[2], tuple(map(float, sys.argv[3].split(","))) if len(sys.argv) > 3 else None)

@@ -82,7 +82,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
 
     alphas: also rescore every frame's boxes with the IoU-aware score at each alpha (the same for every
     class), without and with NMS: the sweep that chooses the alpha a model ships with
-    (`python -m lef_model.checkpoint SRC DST a,b,c`)."""
+    (`lef ship --alphas a,b,c`)."""
     if alphas and model.heads.iou is None:
         raise InputError("alphas", "a model with an IoU head", "a model without one")
     torch.set_num_threads(threads)

@@ -272,3 +272,19 @@ def test_installed_lef_help_lists_every_subcommand():
     result = subprocess.run([lef, "--help"], capture_output=True, text=True, timeout=60, check=True)
     for name in ("train", "export", "simulate", "demo", "detect", "inspect", "eval"):
         assert f"    {name} " in result.stdout
+
+
+def test_lef_card_prints_and_writes_the_model_card_tables(tmp_path, capsys):
+    """`lef card` turns two `lef eval -o` files into the card's tables; a file that is not one is exit 1."""
+    root = Path(__file__).resolve().parents[2] / "results"
+    out = tmp_path / "card.md"
+    assert main(["card", "--lef", str(root / "eval_lef.json"), "--single", str(root / "eval_single.json"),
+                 "-o", str(out)]) == 0
+    text = out.read_text()
+    assert capsys.readouterr().out.strip() == text.strip()
+    for needle in ("**By class**", "| vehicle |", "**By size**", "**By range**", "LEVEL_1 3D AP"):
+        assert needle in text
+    bogus = tmp_path / "bogus.json"
+    bogus.write_text("{}")
+    assert main(["card", "--lef", str(bogus), "--single", str(bogus)]) == 1
+    assert "written by `lef eval -o`" in capsys.readouterr().err

@@ -119,6 +119,6 @@ def test_every_command_speaks_one_dialect():
         for action in parser._actions:
             assert action.help, f"lef {name}: {action.option_strings or action.dest} has no help"
             assert action.option_strings or action.dest in ("input", "plan"), f"lef {name}: {action.dest}"
-        writes = name not in ("inspect", "bench")
+        writes = name not in ("inspect", "bench", "annotate")  # annotate rewrites its --model in place
         assert not writes or {"-o", "--output"} <= options, f"lef {name} has no -o/--output"
         assert "--out" not in options and "--out-dir" not in options, name

@@ -82,3 +82,21 @@ def test_export_refuses_to_write_when_parity_fails(small_model, tmp_path, monkey
         ox.export_model(small_model, out, parity_count=1)
     assert not out.exists()
     assert np.isfinite(ox.TOLERANCES[c.SCORES])
+
+
+def test_lef_annotate_writes_the_eval_summary_and_the_file_still_loads(small_onnx, tmp_path):
+    """The summary of a `lef eval -o` file joins lef.training; the checksum is resealed so it loads."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    from lef_tools.cli import main
+
+    model = tmp_path / "m.onnx"
+    shutil.copy(small_onnx, model)
+    results = Path(__file__).resolve().parents[2] / "results" / "eval_lef.json"
+    assert main(["annotate", "--model", str(model), "--eval", str(results), "--name", "sim"]) == 0
+    training = json.loads({p.key: p.value for p in onnx.load(str(model)).metadata_props}["lef.training"])
+    want = json.loads(results.read_text())["results"]["classes"]["vehicle"]["LEVEL_1"]["ap_3d"]
+    assert training["metrics_sim"]["vehicle"]["LEVEL_1"]["ap_3d"] == pytest.approx(want, abs=1e-4)
+    assert OnnxBackend(model).metadata.grid.max_pillars > 0

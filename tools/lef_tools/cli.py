@@ -155,6 +155,54 @@ def _run_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_ship(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", required=True, help="a training checkpoint (last.pt)")
+    _add_output(p, "the weights file to write: the checkpoint without its optimiser state", required=True)
+    p.add_argument("--alphas", type=_alphas, default=None,
+                   help="the IoU-aware score's alpha per class, e.g. 0,0,0 (chosen with lef diagnose "
+                   "--alphas; default: the checkpoint's)")
+
+
+def _run_ship(args: argparse.Namespace) -> int:
+    _train_extra("ship")
+    from lef_model.checkpoint import ship
+
+    ship(args.checkpoint, args.output, args.alphas)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _add_annotate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="the LEF .onnx file to annotate (rewritten in place)")
+    p.add_argument("--eval", required=True, dest="eval_json", help="a JSON file written by `lef eval -o`")
+    p.add_argument("--name", default=None, help="store under metrics_NAME instead of metrics")
+
+
+def _run_annotate(args: argparse.Namespace) -> int:
+    _train_extra("annotate")
+    from lef_export.annotate import annotate_with_eval
+
+    key = annotate_with_eval(args.model, args.eval_json, args.name)
+    print(f"wrote lef.training[{key}] into {args.model}")
+    return 0
+
+
+def _add_card(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lef", required=True, help="`lef eval -o` results of the LEF model")
+    p.add_argument("--single", required=True, help="`lef eval -o` results of the single-frame model")
+    _add_output(p, "also write the Markdown tables to this file")
+
+
+def _run_card(args: argparse.Namespace) -> int:
+    from .model_card import card_tables
+
+    text = card_tables(args.lef, args.single)
+    if args.output:
+        Path(args.output).write_text(text)
+    print(text)
+    return 0
+
+
 def _add_ablate(p: argparse.ArgumentParser) -> None:
     p.add_argument("plan", help="the ablation plan (JSON), e.g. experiments/ablations.json")
     _add_output(p, "the folder for the run checkpoints, results.json and RESULTS.md (resumes)", folder=True,
@@ -407,6 +455,12 @@ Runner = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
     "train": ("train a model on the simulator (needs the train extra)", _add_train, _run_train),
     "export": ("export a checkpoint to parity-checked ONNX (train extra)", _add_export, _run_export),
+    "ship": ("the weights that ship from a training checkpoint, with the chosen IoU alpha (train extra)",
+             _add_ship, _run_ship),
+    "annotate": ("write a `lef eval` summary into a model file's metadata (train extra)", _add_annotate,
+                 _run_annotate),
+    "card": ("the model card's tables from the LEF and single-frame `lef eval -o` results", _add_card,
+             _run_card),
     "ablate": ("train and evaluate the paper's ablation variants from a plan (train extra)", _add_ablate,
                _run_ablate),
     "simulate": ("write a simulated sequence as an MCAP recording", _add_simulate, _run_simulate),

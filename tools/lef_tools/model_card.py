@@ -1,12 +1,12 @@
-"""Markdown tables of the model card from two `lef eval -o` files (LEF and the single-frame baseline).
-
-    python results/model_card.py results/eval_lef.json results/eval_single.json > results/model_card.md
-"""
+"""`lef card`: the model card's Markdown tables from two `lef eval -o` files (LEF and the single-frame
+baseline): by class, then by size, speed and range."""
 
 from __future__ import annotations
 
 import json
-import sys
+from pathlib import Path
+
+from lef_runtime.errors import InputError
 
 
 def cell(lef: dict, base: dict, key: str) -> str:
@@ -29,17 +29,21 @@ def table(title: str, rows: list[tuple[str, dict, dict]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def main(lef_path: str, base_path: str) -> None:
-    lef, base = (json.load(open(p))["results"] for p in (lef_path, base_path))
-    classes = [(n, lef["classes"][n], base["classes"][n]) for n in lef["classes"]]
-    print(table("By class", classes))
+def card_tables(lef_path: str | Path, base_path: str | Path) -> str:
+    """The tables as Markdown; InputError names a file that is not a `lef eval` result."""
+    results = []
+    for path in (lef_path, base_path):
+        try:
+            results.append(json.loads(Path(path).read_text())["results"])
+        except (OSError, ValueError, KeyError) as error:
+            raise InputError(str(path), "a JSON file written by `lef eval -o`",
+                             type(error).__name__) from None
+    lef, base = results
+    parts = [table("By class", [(n, lef["classes"][n], base["classes"][n]) for n in lef["classes"]])]
     for kind in ("size", "speed", "range"):
         rows = []
         for cls, buckets in lef["breakdowns"][kind].items():
             for bucket, levels in buckets.items():
                 rows.append((f"{cls} {bucket}", levels, base["breakdowns"][kind][cls][bucket]))
-        print(table(f"By {kind}", rows))
-
-
-if __name__ == "__main__":
-    main(*sys.argv[1:3])
+        parts.append(table(f"By {kind}", rows))
+    return "\n".join(parts)
