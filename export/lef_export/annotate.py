@@ -10,7 +10,7 @@ from pathlib import Path
 import onnx
 from lef_runtime.contract import CLASS_NAMES
 
-from .onnx_export import seal
+from .seal import seal
 
 
 def metrics_summary(results: dict) -> dict:

@@ -21,13 +21,14 @@ from lef_model.model import LEF
 from lef_runtime import contract as c
 from lef_runtime.backend import session_options
 from lef_runtime.contract import ModelMetadata
-from lef_runtime.errors import ModelError
 from lef_runtime.geometry import relative_pose
 from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_tools.parity import output_differences
 from lef_tools.sim import simulate_sequence
 from lef_tools.stacking import stack_sweeps
 from onnxscript import optimizer
+
+from .seal import ExportError, seal
 
 OPSET = 20
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
@@ -39,10 +40,6 @@ TOLERANCES = {
     "history_features": 2e-3,  # late-stage features of magnitude ~1-10 after 10+ layers
     "history_cells_differing": 4,  # cells whose foreground score sits at the state threshold
 }
-
-
-class ExportError(ModelError):
-    """The exported graph does not reproduce the PyTorch reference."""
 
 
 @dataclass(frozen=True)
@@ -116,23 +113,6 @@ def git_revision() -> str:
         return rev + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def seal(path: str | Path) -> str:
-    """Record the file's own SHA-256 in its metadata (`contract.file_checksum`); the runtime checks it."""
-    path = Path(path)
-    proto = onnx.load(str(path))
-    props = {p.key: p for p in proto.metadata_props}
-    if c.CHECKSUM_KEY in props:
-        props[c.CHECKSUM_KEY].value = c.CHECKSUM_PLACEHOLDER
-    else:
-        proto.metadata_props.add(key=c.CHECKSUM_KEY, value=c.CHECKSUM_PLACEHOLDER)
-    data = proto.SerializeToString()
-    if data.count(c.CHECKSUM_PLACEHOLDER.encode()) != 1:
-        raise ExportError(f"{path}: the checksum placeholder is not unique in the serialized file")
-    digest = c.file_checksum(data)
-    path.write_bytes(data.replace(c.CHECKSUM_PLACEHOLDER.encode(), digest.encode(), 1))
-    return digest
 
 
 def export_model(model: LEF, path: str | Path, *, training: dict | None = None, parity_count: int = 3,

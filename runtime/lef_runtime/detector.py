@@ -170,7 +170,8 @@ def prepare_points(points: np.ndarray, grid: Grid) -> PreparedPoints:
     if points.dtype != np.float32 or divisor is not None:
         xyzi = np.array(xyzi, dtype=np.float32)
     if divisor is not None:
-        xyzi[:, 3] = xyzi[:, 3] / np.float32(divisor) * np.float32(grid.intensity_scale)
+        with np.errstate(invalid="ignore"):  # non-finite intensities stay so; voxelize drops and counts them
+            xyzi[:, 3] = xyzi[:, 3] / np.float32(divisor) * np.float32(grid.intensity_scale)
     converted = None if points.dtype == np.float32 else points.dtype.name
     return PreparedPoints(points=xyzi, dtype_converted=converted, columns_ignored=points.shape[1] - 4,
                           intensity_scale_applied=divisor, intensity_max=peak)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import onnx
 import pytest
-from lef_export.onnx_export import seal
+from lef_export.seal import seal
 from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend
 from lef_runtime.errors import ContractVersionError

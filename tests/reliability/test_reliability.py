@@ -20,7 +20,7 @@ import make_corrupt_corpus as corpus
 import numpy as np
 import onnx
 import pytest
-from lef_export.onnx_export import seal
+from lef_export.seal import seal
 from lef_runtime.contract import CONTRACT_VERSION, ModelMetadata
 from lef_runtime.detector import Detections, Detector, DetectorState
 from lef_runtime.errors import ContractVersionError, GraphSpecError, ModelLoadError
