@@ -130,6 +130,6 @@ class LEF(nn.Module):
         }
 
     def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The per-frame graph: contract inputs -> contract outputs (DESIGN section 3)."""
+        """The per-frame graph: contract inputs -> contract outputs (docs/design.md §3)."""
         out = self.forward(inputs, dense=False)
         return {name: out[name] for name in c.OUTPUT_NAMES}

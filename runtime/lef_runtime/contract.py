@@ -172,7 +172,7 @@ class Grid:
 
 @dataclass(frozen=True)
 class ModelMetadata:
-    """What the ONNX file says about itself (`metadata_props`), DESIGN section 4."""
+    """What the ONNX file says about itself (`metadata_props`), docs/design.md §4."""
 
     grid: Grid
     contract_version: str = CONTRACT_VERSION

@@ -1,6 +1,6 @@
 """Overlap of boxes with heading-only rotation: BEV rotated-rectangle intersection and 3D IoU.
 
-Boxes are (N, 7) `[x, y, z_centre, length, width, height, heading]` (DESIGN section 2). The BEV
+Boxes are (N, 7) `[x, y, z_centre, length, width, height, heading]` (docs/design.md §2). The BEV
 intersection of two rectangles is found exactly by Sutherland-Hodgman clipping, vectorised over all
 pairs whose circumscribed circles overlap (the others are 0 without clipping). Two convex
 quadrilaterals meet in a convex polygon of at most 8 vertices, so polygons live in fixed (K, 8, 2)

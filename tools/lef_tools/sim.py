@@ -3,7 +3,7 @@
 `simulate_sequence(seed, num_frames)` draws a world (see `sim_world`) and ray-casts a LiDAR sweep in it
 at every frame (see `sim_lidar`); `iter_sequence` yields the same frames one at a time. A seed fixes
 everything: one `np.random.default_rng(seed)` draws the world, then each frame's noise, in order.
-Frames follow DESIGN section 2: points and boxes in the vehicle frame of the ego pose, pose 4x4
+Frames follow docs/design.md §2: points and boxes in the vehicle frame of the ego pose, pose 4x4
 vehicle-to-world, boxes [x, y, z_centre, length, width, height, heading], labels 0 vehicle,
 1 pedestrian, 2 cyclist.
 """

@@ -1,6 +1,6 @@
 """Recordings in, frames out: `open_recording` picks the reader for an MCAP file, a cloud file or a folder.
 
-Every reader yields `RecordedFrame`s with points in the vehicle frame (DESIGN section 2) and fills a
+Every reader yields `RecordedFrame`s with points in the vehicle frame (docs/design.md §2) and fills a
 `ReadReport` while it iterates: what it skipped and why, whether it reached the end, and where the
 sensor-to-vehicle transform came from. `frames()` never raises for bad or truncated data; it counts,
 warns and stops. `open_recording` raises a RecordingError subclass when the path cannot be read at all.
