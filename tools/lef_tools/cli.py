@@ -19,7 +19,7 @@ from lef_runtime.errors import LefError
 
 from .progress import bars, to_stderr
 
-FAILED, USAGE, INCOMPLETE = 1, 2, 3  # exit codes (0: done)
+FAILED, INCOMPLETE = 1, 3  # exit codes (0: done; 2: a usage error, which argparse reports and exits with)
 
 
 def _number(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False):
