@@ -374,6 +374,30 @@ def _run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_eval_real(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True,
+                   help="the folder of labelled real frames: kitti_object/, nuscenes_keyframe/, "
+                   "argoverse2_*/ (as ../shared/data/real)")
+    p.add_argument("--png-dir", default=None,
+                   help="also draw each frame's BEV picture with ground truth and detections here")
+    _add_output(p, "also write the JSON results to this file")
+    _add_model(p, "print the full results")
+
+
+def _run_eval_real(args: argparse.Namespace) -> int:
+    from .evaluation import write_json
+    from .real_eval import evaluate_real, format_real
+
+    report = evaluate_real(args.data, args.model, args.threads, png_dir=args.png_dir, progress=bars)
+    if args.output:
+        write_json(args.output, report)
+    if args.json:
+        _print_json(report)
+    else:
+        print(format_real(report))
+    return 0
+
+
 def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="the checkpoint to diagnose (default: the shipped lef_model/weights/lef.pt)")
@@ -470,6 +494,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
                _add_detect, _run_detect),
     "inspect": ("show a model file's contract and metadata", _add_inspect, _run_inspect),
     "eval": ("Waymo-style AP/APH of a model on simulated validation sequences", _add_eval, _run_eval),
+    "eval-real": ("AP on labelled real frames (KITTI object, nuScenes, Argoverse 2), strict and lenient IoU",
+                  _add_eval_real, _run_eval_real),
     "diagnose": ("which stage loses the objects: swap test, centre cells, centre error (train extra)",
                  _add_diagnose, _run_diagnose),
     "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",

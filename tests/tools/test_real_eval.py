@@ -1,0 +1,70 @@
+"""`lef eval-real`: the labelled real frames' boxes land on their points in the vehicle frame, and the
+evaluation scores every frame, each dataset apart and all together, with a picture of each."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from lef_runtime.geometry import points_in_boxes
+from lef_tools.real_eval import argoverse_frame, evaluate_real, format_real, kitti_frames, nuscenes_frame
+
+
+def _folder(real_data, pattern: str):
+    found = sorted(real_data.glob(pattern))
+    if not found:
+        pytest.skip(f"no {pattern} in {real_data}")
+    return found[0]
+
+
+def test_argoverse_boxes_hold_exactly_the_points_the_annotation_counts(real_data):
+    folder = _folder(real_data, "argoverse2_*")
+    frame = argoverse_frame(folder)
+    given = [
+        b["num_points"]
+        for b in json.loads((folder / "annotations.json").read_text())["boxes"]
+        if b["category"] in ("REGULAR_VEHICLE", "LARGE_VEHICLE", "BUS", "BOX_TRUCK", "TRUCK", "PEDESTRIAN")
+    ]
+    counted = points_in_boxes(frame.points[:, :3], frame.boxes).sum(axis=0)
+    assert len(frame.boxes) == len(given) == 41
+    assert np.mean(np.abs(counted - np.array(given)) <= 1) > 0.95
+
+
+def test_nuscenes_boxes_moved_to_the_ego_frame_hold_the_points_the_annotation_counts(real_data):
+    """Points and boxes both go through lidar2ego; the counts match the file's num_lidar_pts."""
+    folder = _folder(real_data, "nuscenes_keyframe")
+    frame = nuscenes_frame(folder)
+    kept = [
+        b
+        for b in json.loads((folder / "annotations.json").read_text())["boxes"]
+        if b["category"]
+        in ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "bicycle", "motorcycle")
+    ]
+    counted = points_in_boxes(frame.points[:, :3], frame.boxes).sum(axis=0)
+    given = np.array([b["num_lidar_pts"] for b in kept])
+    assert np.abs(counted - given).sum() <= 0.1 * given.sum()
+    assert abs(np.median(frame.points[:, 2])) < 1.0  # the ground near z = 0 in the ego frame
+
+
+def test_kitti_labels_land_on_their_points_inside_the_camera_view(real_data):
+    frames = kitti_frames(_folder(real_data, "kitti_object"))
+    assert len(frames) == 6
+    for frame in frames:
+        counted = points_in_boxes(frame.points[:, :3], frame.boxes).sum(axis=0)
+        assert (counted > 5).all(), (frame.name, counted)
+        assert frame.in_view(frame.boxes).all()
+        behind = frame.boxes.copy()
+        behind[:, 0] = -np.abs(behind[:, 0]) - 5.0  # behind the car: outside the front camera
+        assert not frame.in_view(behind).any()
+
+
+def test_evaluate_real_scores_each_dataset_and_all_together_with_a_picture_each(real_data, tmp_path):
+    """On the bundled model (its grid holds the labelled objects; the small test model's 12.8 m does not)."""
+    report = evaluate_real(real_data, None, threads=1, png_dir=tmp_path)
+    frames = report["settings"]["frames"]
+    assert len(frames) == len(list(tmp_path.glob("*.png"))) >= 1
+    assert set(report["by_dataset"]) == {name.split("/")[0] for name in frames}
+    total = sum(s["vehicle"]["objects_level_2"] for s in report["by_dataset"].values())
+    assert report["all"]["vehicle"]["objects_level_2"] == total > 0
+    assert "lenient BEV" in format_real(report)
