@@ -31,10 +31,12 @@ TOLERANCES = {
                     "reason": "fp32 kernels of onnxruntime (fused layer norm, GELU, GEMM) reassociate sums; "
                               "near-equal scores may order or cross a threshold differently; the export "
                               "parity gate uses the same bounds"},
-    "torch": {"boxes": 1e-4, "scores": 1e-5, "unmatched_box_score": 0.0, "history_features": 1e-4,
+    "torch": {"boxes": 1e-4, "headings": 1e-3, "scores": 1e-5, "unmatched_box_score": 0.0,
+              "history_features": 1e-4,
               "history_cells_differing": 0,
               "reason": "the same library on the same inputs; only the threading of reductions may differ"},
-    "loop": {"boxes": 1e-2, "scores": 1e-3, "unmatched_box_score": 0.06, "history_features": 1e-2,
+    "loop": {"boxes": 1e-2, "headings": 5e-2, "scores": 1e-3, "unmatched_box_score": 0.06,
+             "history_features": 1e-2,
              "history_cells_differing": 40,
              "reason": "20 frames of the runtime's own state feedback on onnxruntime from raw points: "
                        "each frame's rounding differences enter the next frame's history, so the bounds "

@@ -34,7 +34,10 @@ OPSET = 20
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
 # Bounds on lef_tools.parity.output_differences(onnxruntime, torch) per frame, and why:
 TOLERANCES = {
-    "boxes": 2e-3,  # metres/radians: float32 reassociation in fused kernels, box centres up to ~50 m
+    "boxes": 2e-3,  # metres: float32 reassociation in fused kernels, box centres up to ~50 m
+    # radians: atan2 of two regressed values; near zero for round objects (pedestrians), where a 1e-6
+    # change in either moves the heading by up to 1e-2 (the golden sequence's frame 6: 9.8e-3)
+    "headings": 2e-2,
     "scores": 1e-4,  # sigmoid outputs in [0, 1]
     "unmatched_box_score": 0.051,  # a box on one side only must sit at the validity threshold (0.05)
     "history_features": 2e-3,  # late-stage features of magnitude ~1-10 after 10+ layers

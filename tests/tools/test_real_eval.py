@@ -68,3 +68,16 @@ def test_evaluate_real_scores_each_dataset_and_all_together_with_a_picture_each(
     total = sum(s["vehicle"]["objects_level_2"] for s in report["by_dataset"].values())
     assert report["all"]["vehicle"]["objects_level_2"] == total > 0
     assert "lenient BEV" in format_real(report)
+
+
+def test_sim_vs_real_writes_the_picture_and_figures_of_both_sweeps(real_data, tmp_path):
+    from lef_tools.cli import main
+
+    assert main(["sim-vs-real", "--data", str(real_data), "-o", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "sim_vs_real_argoverse2.json").read_text())
+    assert (tmp_path / "sim_vs_real_argoverse2.png").stat().st_size > 50_000
+    for side in ("real", "simulated"):
+        s = report[side]
+        assert s["points"] > 50_000 and 0 <= s["intensity_median"] <= 1
+        assert s["points_within_10_30_50_m"] == sorted(s["points_within_10_30_50_m"])
+    assert report["simulated"]["elevation_deg_range"][1] <= 2.5  # the default sensor's top beam: 2.4 degrees

@@ -398,6 +398,25 @@ def _run_eval_real(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sim_vs_real(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True,
+                   help="the folder of labelled real frames (as ../shared/data/real)")
+    p.add_argument("--real", default="argoverse2", choices=["argoverse2", "kitti"],
+                   help="the real sweep: the Argoverse 2 one (default) or KITTI object frame 000003")
+    p.add_argument("--seed", type=SEED, default=7, help="the simulated validation sequence (default 7)")
+    _add_output(p, "the folder for sim_vs_real_<real>.png and .json", folder=True, required=True)
+
+
+def _run_sim_vs_real(args: argparse.Namespace) -> int:
+    from .evaluation import write_json
+    from .sim_vs_real import compare
+
+    report = compare(args.data, args.output, args.real, args.seed)
+    write_json(Path(args.output) / f"sim_vs_real_{args.real}.json", report)
+    _print_json(report)
+    return 0
+
+
 def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="the checkpoint to diagnose (default: the shipped lef_model/weights/lef.pt)")
@@ -496,6 +515,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
     "eval": ("Waymo-style AP/APH of a model on simulated validation sequences", _add_eval, _run_eval),
     "eval-real": ("AP on labelled real frames (KITTI object, nuScenes, Argoverse 2), strict and lenient IoU",
                   _add_eval_real, _run_eval_real),
+    "sim-vs-real": ("a real labelled sweep beside a simulated one: pictures and figures of the gap",
+                    _add_sim_vs_real, _run_sim_vs_real),
     "diagnose": ("which stage loses the objects: swap test, centre cells, centre error (train extra)",
                  _add_diagnose, _run_diagnose),
     "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",

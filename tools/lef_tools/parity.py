@@ -8,23 +8,27 @@ from collections.abc import Mapping
 
 import numpy as np
 from lef_runtime import contract as c
+from lef_runtime.geometry import wrap_angle
 
 
 def box_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray]) -> dict[str, float]:
     """Match valid boxes greedily (highest reference score first, same label, closest values).
 
-    Returns max |box diff|, max |score diff| over matched pairs, and `unmatched_score`: the highest score
+    Returns max |box diff| over the position and size ("boxes", metres), max |heading diff| ("headings",
+    radians, wrapped), max |score diff| over matched pairs, and `unmatched_box_score`: the highest score
     of a box present in only one of the two (0 if none) - a box may appear on one side only when its
-    score sits at the graph's validity threshold.
+    score sits at the graph's validity threshold. The heading is atan2 of two regressed values; for a
+    round object both are near zero and the heading is ill-conditioned, so it gets its own bound.
     """
     gv, wv = got[c.BOX_VALID], want[c.BOX_VALID]
     gb, gs, gl = got[c.BOXES][gv], got[c.SCORES][gv], got[c.LABELS][gv]
     wb, ws, wl = want[c.BOXES][wv], want[c.SCORES][wv], want[c.LABELS][wv]
-    cost = np.maximum(np.abs(wb[:, None, :].astype(np.float64) - gb[None].astype(np.float64)).max(-1),
-                      np.abs(ws[:, None].astype(np.float64) - gs[None]))  # (W, G)
+    delta = wb[:, None, :].astype(np.float64) - gb[None].astype(np.float64)  # (W, G, 7)
+    cost = np.maximum(np.maximum(np.abs(delta[..., :6]).max(-1), np.abs(wrap_angle(delta[..., 6]))),
+                      np.abs(ws[:, None].astype(np.float64) - gs[None]))  # (W, G); headings wrapped
     cost[wl[:, None] != gl[None]] = np.inf
     used = np.zeros(len(gb), bool)
-    box_diff = score_diff = unmatched = 0.0
+    box_diff = heading_diff = score_diff = unmatched = 0.0
     for i in np.argsort(-ws, kind="stable"):
         row = np.where(used, np.inf, cost[i]) if len(gb) else np.array([np.inf])
         j = int(np.argmin(row))
@@ -32,11 +36,13 @@ def box_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray
             unmatched = max(unmatched, float(ws[i]))
             continue
         used[j] = True
-        box_diff = max(box_diff, float(np.abs(wb[i].astype(np.float64) - gb[j]).max()))
+        box_diff = max(box_diff, float(np.abs(wb[i, :6].astype(np.float64) - gb[j, :6]).max()))
+        heading_diff = max(heading_diff, abs(float(wrap_angle(float(wb[i, 6]) - float(gb[j, 6])))))
         score_diff = max(score_diff, float(abs(float(ws[i]) - float(gs[j]))))
     if (~used).any():
         unmatched = max(unmatched, float(gs[~used].max()))
-    return {"boxes": box_diff, "scores": score_diff, "unmatched_box_score": unmatched}
+    return {"boxes": box_diff, "headings": heading_diff, "scores": score_diff,
+            "unmatched_box_score": unmatched}
 
 
 def history_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray],
