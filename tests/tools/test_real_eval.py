@@ -80,4 +80,5 @@ def test_sim_vs_real_writes_the_picture_and_figures_of_both_sweeps(real_data, tm
         s = report[side]
         assert s["points"] > 50_000 and 0 <= s["intensity_median"] <= 1
         assert s["points_within_10_30_50_m"] == sorted(s["points_within_10_30_50_m"])
-    assert report["simulated"]["elevation_deg_range"][1] <= 2.5  # the default sensor's top beam: 2.4 degrees
+    assert report["simulated"]["preset"] == "av2_2x_vlp32c"
+    assert report["simulated"]["elevation_deg_range"][1] <= 15.1  # the VLP-32C's top beam: 15 degrees

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes, transform_points
 from lef_tools.sim import Frame, SimConfig, iter_sequence, simulate_sequence
+from lef_tools.sim_config import SENSOR_PRESETS, sensor_preset
 from lef_tools.sim_lidar import RayGrid
 from lef_tools.sim_world import build_world, ego_body
 from scipy.spatial import cKDTree
@@ -232,3 +233,25 @@ def test_bad_config_and_frame_count_are_refused():
         SimConfig(max_range=-1.0)
     with pytest.raises(ValueError, match="num_frames"):
         simulate_sequence(0, 0)
+
+
+@pytest.mark.parametrize("name", sorted(SENSOR_PRESETS))
+def test_each_sensor_preset_casts_its_beams_from_its_mounting_height(name):
+    """A frame of each real sensor's preset: its beam count, and every return beyond 5 m at one of its
+    elevations seen from its height (within the range noise)."""
+    config = sensor_preset(name, azimuth_steps=360)
+    table = np.asarray(SENSOR_PRESETS[name]["elevations_deg"])
+    assert len(config.beam_elevations_deg()) == len(table) and config.sensor_height == SENSOR_PRESETS[name][
+        "sensor_height"]
+    points = simulate_sequence(3, 1, config).frames[0].points
+    xyz = points[:, :3].astype(np.float64)
+    dist = np.linalg.norm(xyz - [0, 0, config.sensor_height], axis=1)
+    far = dist > 5
+    elevation = np.degrees(np.arcsin((xyz[far, 2] - config.sensor_height) / dist[far]))
+    nearest = np.abs(elevation[:, None] - table[None]).min(axis=1)
+    assert far.sum() > 1000 and np.quantile(nearest, 0.99) < 0.1, (name, np.quantile(nearest, 0.99))
+
+
+def test_an_unknown_sensor_preset_is_refused_naming_the_known_ones():
+    with pytest.raises(ValueError, match="hdl64e"):
+        sensor_preset("hdl65")

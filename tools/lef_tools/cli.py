@@ -18,6 +18,7 @@ from pathlib import Path
 from lef_runtime.errors import LefError
 
 from .progress import bars, to_stderr
+from .sim_config import SENSOR_PRESETS
 
 FAILED, INCOMPLETE = 1, 3  # exit codes (0: done; 2: a usage error, which argparse reports and exits with)
 
@@ -228,14 +229,18 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=SEED, default=0, help="simulated sequence (default 0; < 1000000 are "
                    "validation sequences)")
     p.add_argument("--frames", type=COUNT, default=50, help="frames to simulate (default 50)")
+    p.add_argument("--sensor", default=None, choices=sorted(SENSOR_PRESETS),
+                   help="a real sensor's beams, azimuth steps and mounting height (default: the simulator's "
+                   "64-beam sensor)")
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
     from lef_runtime.io.mcap_out import write_sequence_mcap
 
     from .sim import Sequence, SimConfig, iter_sequence
+    from .sim_config import sensor_preset
 
-    config = SimConfig()
+    config = sensor_preset(args.sensor) if args.sensor else SimConfig()
     frames = list(bars(iter_sequence(args.seed, args.frames, config), "simulate", args.frames, "frame"))
     counts = write_sequence_mcap(Sequence(seed=args.seed, config=config, frames=frames), args.output)
     print(f"wrote {args.output}: {counts}")

@@ -47,3 +47,35 @@ class SimConfig:
         if self.elevations_deg is not None:
             return np.asarray(self.elevations_deg, dtype=np.float64)
         return np.linspace(self.elevation_max_deg, self.elevation_min_deg, self.beams)
+
+
+# Real sensors' beam patterns (elevation in degrees, top beam first), as their makers publish them
+# (rounded to 0.01 degree; the two HDL-64E blocks are taken as evenly spaced), with a typical rate of
+# azimuth steps at 10 Hz and mounting height on a car. `lef sim-vs-real` compares a real sweep with the
+# preset of its sensor.
+_VLP32C = (15.0, 10.33, 7.0, 4.67, 3.33, 2.33, 1.67, 1.33, 1.0, 0.67, 0.33, 0.0, -0.33, -0.67, -1.0, -1.33,
+           -1.67, -2.0, -2.33, -2.67, -3.0, -3.33, -3.67, -4.0, -4.67, -5.33, -6.15, -7.25, -8.84, -11.31,
+           -15.64, -25.0)
+SENSOR_PRESETS: dict[str, dict] = {
+    "hdl64e": {"elevations_deg": tuple(np.round(np.r_[np.linspace(2.0, -8.33, 32),
+                                                       np.linspace(-8.83, -24.33, 32)], 2).tolist()),
+               "azimuth_steps": 2000, "sensor_height": 1.73, "max_range": 120.0},  # KITTI
+    "vlp32c": {"elevations_deg": _VLP32C, "azimuth_steps": 1800, "sensor_height": 1.9, "max_range": 200.0},
+    "hdl32e": {"elevations_deg": tuple(np.round(np.linspace(10.67, -30.67, 32), 2).tolist()),
+               "azimuth_steps": 1080, "sensor_height": 1.84, "max_range": 100.0},  # nuScenes
+    "os1_64": {"elevations_deg": tuple(np.round(np.linspace(16.6, -16.6, 64), 2).tolist()),
+               "azimuth_steps": 1024, "sensor_height": 1.8, "max_range": 120.0},
+    "os1_128": {"elevations_deg": tuple(np.round(np.linspace(22.5, -22.5, 128), 2).tolist()),
+                "azimuth_steps": 1024, "sensor_height": 1.8, "max_range": 120.0},
+}
+# Argoverse 2: two VLP-32C stacked on the roof, read as one sweep; the second taken 0.17 degrees lower
+# (half the finest spacing) so that the two do not cast the same rays (the real offset is not modelled)
+SENSOR_PRESETS["av2_2x_vlp32c"] = {**SENSOR_PRESETS["vlp32c"], "elevations_deg": tuple(
+    sorted((*_VLP32C, *(round(e - 0.17, 2) for e in _VLP32C)), reverse=True))}
+
+
+def sensor_preset(name: str, **overrides) -> SimConfig:
+    """The simulator with a real sensor's beams, azimuth steps, mounting height and range."""
+    if name not in SENSOR_PRESETS:
+        raise ValueError(f"unknown sensor preset {name!r}; one of {sorted(SENSOR_PRESETS)}")
+    return SimConfig(**{**SENSOR_PRESETS[name], **overrides})

@@ -3,8 +3,9 @@
 One picture of six panels and the figures behind it: the two sweeps in BEV, points per metre of range,
 the beams' elevation angles, the intensity (as the Detector sees it, rescaled to 0..1), and the points on
 each vehicle against its distance. The real sweep is the Argoverse 2 one (two stacked 32-beam sensors,
-ego frame) or a KITTI object frame (HDL-64E); the simulated one is the simulator's default sensor
-(`SimConfig`), for the simulator has no presets of real sensors yet (issue #18).
+ego frame) or a KITTI object frame (HDL-64E); the simulated one is the same sensor's preset
+(`sim_config.SENSOR_PRESETS`: its beams, azimuth steps and mounting height; the world, the intensity
+and the noise stay the simulator's own).
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .real_eval import LabelledFrame, argoverse_frame, kitti_frames
-from .sim import SimConfig, simulate_sequence
+from .sim import simulate_sequence
+from .sim_config import SENSOR_PRESETS, sensor_preset
 
 RANGE_BINS = np.arange(0.0, 80.5, 1.0)  # metres from the sensor, one bin a metre
 CAR_RANGES = ((5.0, 15.0), (25.0, 35.0), (45.0, 55.0))  # "a car at 10, 30 and 50 m"
-SENSOR_HEIGHT = {"argoverse2": 1.9, "kitti": 1.73}  # m above the vehicle origin (AV2: approximate)
+PRESET = {"argoverse2": "av2_2x_vlp32c", "kitti": "hdl64e"}  # the simulator's preset of each real sensor
 
 
 def _sweep_stats(points: np.ndarray, boxes: np.ndarray, labels: np.ndarray, sensor_height: float) -> dict:
@@ -82,15 +84,17 @@ def compare(
 ) -> dict:
     """Write sim_vs_real_<which>.png into out_dir and return the figures (JSON-ready)."""
     real = _real_frame(Path(root), which)
-    frame = simulate_sequence(seed, 1, SimConfig()).frames[0]
-    a = _sweep_stats(real.points, real.boxes, real.labels, SENSOR_HEIGHT[which])
-    b = _sweep_stats(frame.points, frame.boxes, frame.labels, SimConfig().sensor_height)
+    config = sensor_preset(PRESET[which])
+    frame = simulate_sequence(seed, 1, config).frames[0]
+    height = SENSOR_PRESETS[PRESET[which]]["sensor_height"]  # the real sensor's too, near enough
+    a = _sweep_stats(real.points, real.boxes, real.labels, height)
+    b = _sweep_stats(frame.points, frame.boxes, frame.labels, height)
     fig = Figure(figsize=(15, 9.5), dpi=100)
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 3)
     for ax, pts, title in (
         (axes[0, 0], real.points, f"real: {real.name}"),
-        (axes[0, 1], frame.points, f"simulated: seed {seed}, default sensor"),
+        (axes[0, 1], frame.points, f"simulated: seed {seed}, preset {PRESET[which]}"),
     ):
         near = (np.abs(pts[:, 0]) < 50) & (np.abs(pts[:, 1]) < 50)
         ax.scatter(pts[near, 0], pts[near, 1], s=0.05, c="k", alpha=0.5)
@@ -143,6 +147,6 @@ def compare(
     fig.savefig(picture)
     return {
         "real": {"frame": real.name, **a["summary"]},
-        "simulated": {"frame": f"seed {seed}", "config": "SimConfig()", **b["summary"]},
+        "simulated": {"frame": f"seed {seed}", "preset": PRESET[which], **b["summary"]},
         "picture": str(picture),
     }
