@@ -16,6 +16,7 @@ import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
+from lef_tools.sim_config import SENSOR_PRESETS, SimConfig, sensor_preset
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -50,13 +51,29 @@ class TrainConfig:
     checkpoint_every: int = 50  # optimiser steps between checkpoints
     time_budget_min: float = 0.0  # stop early (with a checkpoint) after this many minutes; 0 = no limit
     stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
+    # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
+    sensors: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
+        if unknown:
+            raise InputError("sensors", f"names from {sorted(SENSOR_PRESETS)}", ", ".join(unknown))
 
     @classmethod
     def from_dict(cls, values: dict) -> TrainConfig:
         values = dict(values)
         values["model"] = ModelConfig.from_dict(values["model"])
         values["crop_coarse"] = tuple(values["crop_coarse"])
+        values["sensors"] = tuple(values.get("sensors", ()))
         return cls(**values)
+
+    def sequence_sim(self, seq_seed: int) -> SimConfig | None:
+        """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
+        or None (the simulator's own sensor)."""
+        if not self.sensors:
+            return None
+        pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
+        return sensor_preset(self.sensors[pick])
 
     def crop_model(self) -> ModelConfig:
         """The model config trained on: the deployed one on the crop grid."""
@@ -149,7 +166,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             seq = sample // cfg.samples_per_sequence
             if seq != sampler_id:
                 seq_seed = TRAIN_SEED_BASE + cfg.seed * 100_000 + seq
-                sampler, sampler_id = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg), seq
+                sim = cfg.sequence_sim(seq_seed)
+                sampler = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg, sim)
+                sampler_id = seq
             rng = np.random.default_rng([cfg.seed, sample])
             target = int(rng.integers(cfg.history_window, cfg.frames_per_sequence))
             indices = (frame_drop(rng, target, cfg.max_history, cfg.history_window) if cfg.frame_drop

@@ -30,6 +30,7 @@ BAD_ARGUMENTS = [
     ("bench", ["--frames", "0"], "--frames"),
     ("train", ["-o", "runs/x", "--steps", "0"], "--steps"),
     ("train", ["-o", "runs/x", "--time-budget-min", "-5"], "--time-budget-min"),
+    ("train", ["-o", "runs/x", "--sensors", "hdl65"], "--sensors"),
     ("export", ["--checkpoint", "x.pt", "-o", f"{MISSING}/m.onnx"], "--output"),
     ("export", ["--checkpoint", "x.pt", "-o", "m.onnx", "--parity-frames", "0"], "--parity-frames"),
     ("diagnose", ["--frames", "0"], "--frames"),

@@ -125,3 +125,23 @@ def test_lef_eval_scores_a_training_checkpoint_in_pytorch(tmp_path, capsys):
     report = json.loads(out.read_text())
     assert report["settings"]["model"] == "TorchBackend" and report["settings"]["frames"] == 2
     assert set(report["results"]["classes"]) == {"vehicle", "pedestrian", "cyclist"}
+
+
+def test_training_sequences_draw_their_lidar_from_the_named_presets(tmp_path):
+    """Each sequence's sensor is drawn from `sensors` by its seed (the same seed, the same sensor); a run
+    with presets trains; an unknown name is refused."""
+    from dataclasses import replace
+
+    from lef_runtime.errors import InputError
+    from lef_tools.sim_config import SENSOR_PRESETS
+
+    cfg = replace(_tiny_train_config(1), sensors=("hdl64e", "vlp32c"))
+    drawn = [cfg.sequence_sim(1_000_000 + s) for s in range(20)]
+    tables = {name: len(SENSOR_PRESETS[name]["elevations_deg"]) for name in cfg.sensors}
+    assert {len(c.beam_elevations_deg()) for c in drawn} == set(tables.values())
+    assert cfg.sequence_sim(1_000_003) == drawn[3]
+    assert _tiny_train_config(1).sequence_sim(1_000_003) is None  # no presets: the simulator's own sensor
+    train(replace(_tiny_train_config(1), sensors=("os1_64",)), tmp_path)
+    assert load_checkpoint(tmp_path / "last.pt")[1]["train_config"]["sensors"] == ["os1_64"]
+    with pytest.raises(InputError, match="sensors"):
+        replace(cfg, sensors=("hdl65",))

@@ -96,6 +96,19 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=COUNT, default=2, help="torch threads per process")
     p.add_argument("--no-resume", action="store_true", help="refuse to continue an existing run folder")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
+    p.add_argument("--sensors", type=_sensor_names, default=(),
+                   help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c "
+                   f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: the simulator's own 64-beam sensor)")
+
+
+def _sensor_names(text: str) -> tuple[str, ...]:
+    """An argparse type: comma-separated sensor preset names."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in SENSOR_PRESETS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected preset names from {', '.join(sorted(SENSOR_PRESETS))}, "
+                                         f"got {text!r}")
+    return names
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -106,7 +119,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.train import TrainConfig, train
 
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
-                      threads=args.threads, time_budget_min=args.time_budget_min, device=args.device)
+                      threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
+                      sensors=args.sensors)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
