@@ -274,6 +274,14 @@ def _print_json(value: object) -> None:
     print(json.dumps(to_jsonable(value), indent=2, allow_nan=False))
 
 
+def _show(args: argparse.Namespace, value: object, as_text: Callable[[object], str]) -> None:
+    """The result as one JSON document with --json, else as text."""
+    if args.json:
+        _print_json(value)
+    else:
+        print(as_text(value))
+
+
 def _add_demo(p: argparse.ArgumentParser) -> None:
     _add_output(p, "the folder to write into (default ./lef-demo)", folder=True, default="lef-demo")
     p.add_argument("--seed", type=SEED, default=7, help="simulated validation sequence (default 7)")
@@ -286,10 +294,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 
     summary = run_demo(args.output, seed=args.seed, frames=args.frames, model=args.model,
                        threads=args.threads, progress=bars)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(format_summary(summary))
+    _show(args, summary, format_summary)
     return 0
 
 
@@ -325,10 +330,7 @@ def _run_detect(args: argparse.Namespace) -> int:
                          sensor_height=args.sensor_height, pose_file=args.pose_file,
                          score_threshold=args.score_threshold, nms_iou=args.nms_iou, model=args.model,
                          threads=args.threads, spin=args.spin, progress=bars)
-    if args.json:
-        _print_json(summary)
-    else:
-        print(format_summary(summary))
+    _show(args, summary, format_summary)
     if not summary["complete"]:
         print(f"lef detect: incomplete: {'; '.join(summary['problems'])}", file=sys.stderr)
         return INCOMPLETE
@@ -347,10 +349,7 @@ def _run_inspect(args: argparse.Namespace) -> int:
     from .inspect_model import format_inspection, inspect_model
 
     info = inspect_model(args.model or BUNDLED_MODEL)
-    if args.json:
-        _print_json(info)
-    else:
-        print(format_inspection(info))
+    _show(args, info, format_inspection)
     return 0
 
 
@@ -410,10 +409,7 @@ def _run_eval_real(args: argparse.Namespace) -> int:
     report = evaluate_real(args.data, args.model, args.threads, png_dir=args.png_dir, progress=bars)
     if args.output:
         write_json(args.output, report)
-    if args.json:
-        _print_json(report)
-    else:
-        print(format_real(report))
+    _show(args, report, format_real)
     return 0
 
 

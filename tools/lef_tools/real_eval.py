@@ -30,12 +30,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from lef_runtime.contract import Grid
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import points_in_boxes, transform_boxes, wrap_angle
 from lef_runtime.io.readers import open_recording
 
 from .bev import draw_bev, grid_extent
+from .evaluation import in_grid
 from .metrics import evaluate
 from .progress import Progress, quiet
 
@@ -192,8 +194,9 @@ def real_frames(root: str | os.PathLike) -> list[LabelledFrame]:
     return frames
 
 
-def _within(boxes: np.ndarray, frame: LabelledFrame, half: float) -> np.ndarray:
-    keep = (np.abs(boxes[:, 0]) < half) & (np.abs(boxes[:, 1]) < half)
+def _scored(boxes: np.ndarray, frame: LabelledFrame, grid: Grid) -> np.ndarray:
+    """(K,) bool: inside the model's grid and, where the frame has one, the labelled view."""
+    keep = in_grid(boxes, grid)
     return keep & frame.in_view(boxes) if frame.in_view is not None and len(boxes) else keep
 
 
@@ -210,15 +213,14 @@ def evaluate_real(
     truth and predictions are limited to the model's grid (and, for KITTI, the camera's view).
     png_dir: a BEV picture of each frame with the ground truth and the predictions. JSON-ready."""
     detector = Detector(model, threads=threads)
-    half = grid_extent(detector.grid)
     truth, preds, names = [], [], []
     for frame in progress(real_frames(root), "real frames", None, "frame"):
         detector.reset()
         found = detector.step(frame.points, None, 0.0)
-        gt_keep = _within(frame.boxes, frame, half)
+        gt_keep = _scored(frame.boxes, frame, detector.grid)
         boxes, labels = frame.boxes[gt_keep], frame.labels[gt_keep]
         counts = points_in_boxes(frame.points[:, :3], boxes).sum(axis=0) if len(boxes) else np.zeros(0, int)
-        keep = _within(found.boxes.astype(np.float64), frame, half) if len(found.boxes) else np.zeros(0, bool)
+        keep = _scored(found.boxes.astype(np.float64), frame, detector.grid)
         truth.append({"boxes": boxes, "labels": labels, "num_points": counts})
         preds.append({"boxes": found.boxes[keep], "labels": found.labels[keep], "scores": found.scores[keep]})
         names.append(frame.name)
@@ -230,7 +232,7 @@ def evaluate_real(
                 ground_truth=truth[-1],
                 detections=preds[-1],
                 class_names=detector.grid.class_names,
-                extent=half,
+                extent=grid_extent(detector.grid),
                 title=f"{frame.name}: ground truth (green) and detections",
             )
     datasets = sorted({n.split("/")[0] for n in names})
