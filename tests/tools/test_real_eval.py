@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes
-from lef_tools.real_eval import argoverse_frame, evaluate_real, format_real, kitti_frames, nuscenes_frame
+from lef_tools.real_eval import (argoverse_frame, evaluate_real, format_real, kitti_frames, nuscenes_frame,
+                                 real_frames)
 
 
 def _folder(real_data, pattern: str):
@@ -29,6 +30,17 @@ def test_argoverse_boxes_hold_exactly_the_points_the_annotation_counts(real_data
     counted = points_in_boxes(frame.points[:, :3], frame.boxes).sum(axis=0)
     assert len(frame.boxes) == len(given) == 41
     assert np.mean(np.abs(counted - np.array(given)) <= 1) > 0.95
+
+
+def test_every_real_frames_road_lies_at_z_zero_as_in_the_vehicle_frame_the_model_is_trained_in(real_data):
+    """docs/design.md §2: the origin is on the ground. The most common height of the returns at 5-20 m
+    (the road) is within 0.1 m of z = 0 in every dataset; AV2's egovehicle origin, the rear axle, is not
+    on the ground and has to be moved (it was 0.33 m off)."""
+    for frame in real_frames(real_data):
+        p = frame.points
+        near = p[(np.hypot(p[:, 0], p[:, 1]) > 5) & (np.hypot(p[:, 0], p[:, 1]) < 20), 2]
+        counts, edges = np.histogram(near, bins=np.arange(-1.5, 1.5, 0.02))
+        assert abs(edges[counts.argmax()] + 0.01) < 0.1, frame.name
 
 
 def test_nuscenes_boxes_moved_to_the_ego_frame_hold_the_points_the_annotation_counts(real_data):

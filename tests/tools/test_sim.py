@@ -116,6 +116,25 @@ def test_ground_returns_lie_at_z_zero(sequences):
     assert np.mean(np.abs(z) < 0.03) > 0.4
 
 
+def test_a_tilted_ground_carries_the_returns_and_the_objects_and_no_tilt_changes_nothing():
+    """max_tilt_deg: the ground returns lie on the sequence's tilted plane (not on z = 0), every box stands
+    on that plane with its points inside it, and the same seed's world, objects and noise are kept."""
+    from lef_tools.sim import ground_tilt
+
+    level = simulate_sequence(5, 1, FAST).frames[0]
+    tilted = simulate_sequence(5, 1, dataclasses.replace(FAST, max_tilt_deg=1.5)).frames[0]
+    normal = ground_tilt(5, 1.5)[:, 2]
+    assert np.degrees(np.arccos(normal[2])) > 0.3  # this seed draws a visible tilt
+    height = tilted.points[:, :3] @ normal  # above the tilted plane through the origin
+    assert np.mean(np.abs(height) < 0.03) > 0.4 and height.min() > -0.03
+    assert np.mean(np.abs(tilted.points[:, 2]) < 0.03) < 0.5 * np.mean(np.abs(level.points[:, 2]) < 0.03)
+    np.testing.assert_allclose(tilted.boxes[:, :3] @ normal, tilted.boxes[:, 5] / 2, atol=1e-3)
+    np.testing.assert_array_equal(tilted.labels, level.labels)
+    np.testing.assert_allclose(tilted.boxes[:, 3:], level.boxes[:, 3:])
+    assert abs(int(tilted.num_points.sum()) - int(level.num_points.sum())) < 0.1 * level.num_points.sum()
+    assert ground_tilt(5, 0.0) is None and _same_frame(simulate_sequence(5, 1, FAST).frames[0], level)
+
+
 def test_no_return_comes_from_the_ego_body_even_with_steep_beams():
     """Rays blocked by the ego's own body return nothing; beams down to -40 deg reach the ground beyond it."""
     config = SimConfig(azimuth_steps=400, elevation_min_deg=-40.0)
@@ -231,6 +250,8 @@ def test_bad_config_and_frame_count_are_refused():
         SimConfig(beam_dropout=1.0)
     with pytest.raises(ValueError, match="max_range"):
         SimConfig(max_range=-1.0)
+    with pytest.raises(ValueError, match="max_tilt_deg"):
+        SimConfig(max_tilt_deg=-1.0)
     with pytest.raises(ValueError, match="num_frames"):
         simulate_sequence(0, 0)
 

@@ -12,7 +12,9 @@ origin on the ground; boxes `[x, y, z_centre, length, width, height, heading]`):
   `lidar2ego`, as the points are. The file says z is the bottom face, but the points inside each box
   match its `num_lidar_pts` only with z as the centre (29 points off over its 69 boxes, against 537 with
   z as the bottom), so z is taken as the centre.
-- Argoverse 2 (`argoverse2_*`): points and boxes already in the egovehicle frame.
+- Argoverse 2 (`argoverse2_*`): points and boxes in the egovehicle frame, whose origin is the centre of
+  the rear axle, not the ground: both are moved up by `AV2_ORIGIN_HEIGHT`. (Scored as given, the road
+  lay 0.33 m below the z = 0 the model is trained on; the parked cars were missed.)
 
 Classes (the maps below): vehicles are cars, vans, trucks, buses and trailers; pedestrians include
 KITTI's Person_sitting; cyclists are KITTI Cyclist, nuScenes bicycle and motorcycle, AV2 BICYCLIST and
@@ -42,6 +44,9 @@ from .metrics import evaluate
 from .progress import Progress, quiet
 
 KITTI_SENSOR_HEIGHT = 1.73  # m, as the folder reader's KITTI default
+# m: the AV2 egovehicle origin (the rear axle's centre) above the road, measured on the labelled sweep: the
+# mode of the returns' z at 5-20 m range is -0.33 (KITTI and nuScenes, on the ground: 0.01-0.09)
+AV2_ORIGIN_HEIGHT = 0.33
 KITTI_CLASSES = {"Car": 0, "Van": 0, "Truck": 0, "Pedestrian": 1, "Person_sitting": 1, "Cyclist": 2}
 NUSCENES_CLASSES = {
     "car": 0,
@@ -163,11 +168,15 @@ def argoverse_frame(folder: Path) -> LabelledFrame:
     meta = json.loads((folder / "annotations.json").read_text())
     kept = [b for b in meta["boxes"] if b["category"] in AV2_CLASSES]
     cloud = next(folder.glob("*.bin"))
-    points = _read_points(cloud, extrinsic=np.eye(4))  # already in the egovehicle frame
+    up = np.eye(4)
+    up[2, 3] = AV2_ORIGIN_HEIGHT
+    points = _read_points(cloud, extrinsic=up)  # the egovehicle frame, its origin put on the ground
+    boxes = np.array([b["box"] for b in kept], dtype=np.float64).reshape(-1, 7)
+    boxes[:, 2] += AV2_ORIGIN_HEIGHT
     return LabelledFrame(
         f"argoverse2/{cloud.stem}",
         points,
-        np.array([b["box"] for b in kept], dtype=np.float64).reshape(-1, 7),
+        boxes,
         np.array([AV2_CLASSES[b["category"]] for b in kept], dtype=np.int64),
     )
 

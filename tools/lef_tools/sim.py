@@ -58,8 +58,20 @@ def iter_sequence(seed: int, num_frames: int, config: SimConfig | None = None) -
     world = build_world(rng, num_frames, config)
     rays = RayGrid(np.deg2rad(config.beam_elevations_deg()), config.azimuth_steps, config.sensor_height)
     ego_mask = _ego_mask(rays, config.sensor_height)
+    tilt = ground_tilt(seed, config.max_tilt_deg)
     for k in range(num_frames):
-        yield _render(world, k, rays, ego_mask, rng, config)
+        yield _render(world, k, rays, ego_mask, rng, config, tilt)
+
+
+def ground_tilt(seed: int, max_deg: float) -> np.ndarray | None:
+    """(3, 3) the rotation of the world against the sensor for one sequence: a roll and a pitch drawn
+    uniformly from +-max_deg by a generator of its own (the world and the noise stay those of `seed`);
+    None where max_deg is 0."""
+    if max_deg <= 0:
+        return None
+    roll, pitch = np.deg2rad(np.random.default_rng([seed, 11]).uniform(-max_deg, max_deg, 2))
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    return np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]]) @ np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
 
 
 def _ego_mask(rays: RayGrid, sensor_height: float) -> np.ndarray:
@@ -68,8 +80,10 @@ def _ego_mask(rays: RayGrid, sensor_height: float) -> np.ndarray:
 
 
 def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.random.Generator,
-            config: SimConfig) -> Frame:
-    """Frame k of a world: ray-cast the sweep, add noise, dropout and intensity, and the ground truth."""
+            config: SimConfig, tilt: np.ndarray | None = None) -> Frame:
+    """Frame k of a world: ray-cast the sweep, add noise, dropout and intensity, and the ground truth.
+    tilt (3, 3): the ground and every box centre (the ground truth's too) turned by it about the origin;
+    the boxes stay upright."""
     ex, ey, eyaw = world.ego_poses[k]
     pose = yaw_pose(ex, ey, eyaw)
     to_vehicle = np.linalg.inv(pose)
@@ -89,7 +103,9 @@ def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.r
     boxes = transform_boxes(to_vehicle, boxes[near])
     intensity, plate = intensity[near], plate[near]
 
-    hits = rays.cast(boxes, config.max_range)
+    if tilt is not None:
+        boxes[:, :3] = boxes[:, :3] @ tilt.T
+    hits = rays.cast(boxes, config.max_range, None if tilt is None else tilt[:, 2])
     keep = (hits.range < config.max_range) & ~ego_mask & (rng.random(rays.num_rays) >= config.beam_dropout)
     ray = np.flatnonzero(keep)
     distance = hits.range[ray] + rng.normal(0.0, config.range_noise, len(ray))
@@ -104,6 +120,8 @@ def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.r
     extent = world.extents[ids]
     gt = np.column_stack([world.poses[k, ids, :2], extent[:, 2] / 2, extent, world.poses[k, ids, 2]])
     gt = transform_boxes(to_vehicle, gt.reshape(-1, 7))
+    if tilt is not None:
+        gt[:, :3] = gt[:, :3] @ tilt.T
     gt[:, 6] = wrap_angle(gt[:, 6])
     gt = gt.astype(np.float32)
     # float32 rounding can carry a heading just below pi up to pi: keep it inside [-pi, pi)

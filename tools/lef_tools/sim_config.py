@@ -20,6 +20,9 @@ class SimConfig:
     sensor_height: float = 2.0  # LiDAR above the ground; vehicle-frame origin is on the ground below it
     range_noise: float = 0.02  # metres, Gaussian std
     beam_dropout: float = 0.05  # probability a return is lost
+    # the ground tilted against the sensor by a roll and a pitch drawn per sequence from +-max_tilt_deg
+    # (a crowned or sloped road, a car that rolls or pitches); the world's objects stand on it
+    max_tilt_deg: float = 0.0
     frame_rate: float = 10.0  # Hz
     parked_per_100m: float = 8.0  # parked vehicles per 100 m of road, both kerbs together
     vehicles_per_100m: float = 2.5  # moving vehicles per 100 m of each traffic lane
@@ -33,6 +36,8 @@ class SimConfig:
     poles_per_100m: float = 7.0  # poles, lamps and trees per 100 m of each kerb
 
     def __post_init__(self) -> None:
+        if not 0 <= self.max_tilt_deg <= 10:
+            raise ValueError(f"max_tilt_deg must lie in [0, 10], got {self.max_tilt_deg}")
         if not 0 <= self.beam_dropout < 1:
             raise ValueError(f"beam_dropout must lie in [0, 1), got {self.beam_dropout}")
         for name in ("max_range", "sensor_height", "frame_rate"):
@@ -72,6 +77,13 @@ SENSOR_PRESETS: dict[str, dict] = {
 # (half the finest spacing) so that the two do not cast the same rays (the real offset is not modelled)
 SENSOR_PRESETS["av2_2x_vlp32c"] = {**SENSOR_PRESETS["vlp32c"], "elevations_deg": tuple(
     sorted((*_VLP32C, *(round(e - 0.17, 2) for e in _VLP32C)), reverse=True))}
+
+
+# Real cars roll and pitch and real roads are crowned (about 2 %) and sloped: on the labelled AV2 sweep the
+# road under the parked cars 10.5 m to the side lies 0.3 m below the road under the car (1.6 degrees), so
+# every preset tilts its ground by up to 1.5 degrees a sequence.
+for _preset in SENSOR_PRESETS.values():
+    _preset["max_tilt_deg"] = 1.5
 
 
 def sensor_preset(name: str, **overrides) -> SimConfig:

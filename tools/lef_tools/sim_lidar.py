@@ -59,16 +59,23 @@ class RayGrid:
     def num_rays(self) -> int:
         return len(self._dz)
 
-    def cast(self, boxes: np.ndarray, max_range: float) -> Hits:
+    def cast(self, boxes: np.ndarray, max_range: float, ground_normal: np.ndarray | None = None) -> Hits:
         """Trace every ray against the ground and (K, 7) boxes [x, y, z_centre, l, w, h, heading].
 
         Boxes are in the vehicle frame. Boxes farther than `max_range` (BEV) are skipped; ranges beyond
         `max_range` are still reported, the caller drops them. Boxes must not contain the sensor.
+        ground_normal (3,): the ground is the plane through the origin with this unit normal (a sloped or
+        crowned road, a car that rolls or pitches); None: z = 0.
         """
         n_rays = self.num_rays
-        best = self.ground_range.copy()
+        best, cos_inc = self.ground_range.copy(), np.abs(self._dz).copy()
+        if ground_normal is not None:
+            n = np.asarray(ground_normal, dtype=np.float64)
+            towards = self.directions @ n  # (R,) < 0 where the ray heads down onto the plane
+            with np.errstate(divide="ignore"):
+                best = np.where(towards < 0, -self.sensor_height * n[2] / towards, np.inf)
+            cos_inc = np.abs(towards)
         part = np.full(n_rays, -1, dtype=np.int64)
-        cos_inc = np.abs(self._dz).copy()
         local = np.zeros((n_rays, 3))
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
         box_of, ray = self._candidate_pairs(boxes, max_range)
