@@ -61,6 +61,10 @@ class HistoryFusion(nn.Module):
     """Joins each token's current features with its calibrated history features and tau(dt), 2d -> d.
 
     cur (T, d), history (K, d), history index (T,) in [0, K], dt (1,) -> fused (T, d), has_history (T,)
+
+    The join is residual, cur + MLP(cat[cur, history, tau]), with the MLP's last layer zero at the start:
+    an untrained fusion stage passes the current features through, so LEF can start from the
+    single-frame model's weights (`lef train --init`) and learns what the history adds.
     """
 
     def __init__(self, dim: int, time_dim: int) -> None:
@@ -68,6 +72,8 @@ class HistoryFusion(nn.Module):
         self.time = TimeEncoding(time_dim)
         self.reduce = nn.Sequential(nn.Linear(2 * dim + time_dim, dim), nn.LayerNorm(dim), nn.ReLU(),
                                     nn.Linear(dim, dim))
+        nn.init.zeros_(self.reduce[-1].weight)
+        nn.init.zeros_(self.reduce[-1].bias)
 
     def history_tokens(self, history: Tensor, hist_index: Tensor, dt: Tensor) -> tuple[Tensor, Tensor]:
         """Calibrated history features joined with tau(dt) at each token: (T, d + t), has_history (T,)."""
@@ -78,7 +84,7 @@ class HistoryFusion(nn.Module):
         return mask_rows(h, has), has
 
     def forward(self, cur: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor) -> tuple[Tensor, Tensor]:
-        """reduce(cat[cur, history at the token, tau]) with its first linear layer split by input: the
+        """cur + reduce(cat[cur, history at the token, tau]) with its first linear layer split by input: the
         history's and tau's part is computed on the K history rows and then gathered, so the T tokens
         need neither the concatenation nor the wider product (the same function, fewer operations)."""
         d = cur.shape[1]
@@ -86,4 +92,4 @@ class HistoryFusion(nn.Module):
         w_cur, w_hist, w_tau = first.weight[:, :d], first.weight[:, d:2 * d], first.weight[:, 2 * d:]
         hist_part = history @ w_hist.T + self.time(dt)[None] @ w_tau.T  # (K, d)
         pre = nn.functional.linear(cur, w_cur, first.bias) + take_rows(hist_part, hist_index)  # none: + 0
-        return self.reduce[1:](pre), hist_index < history.shape[0]
+        return cur + self.reduce[1:](pre), hist_index < history.shape[0]

@@ -11,7 +11,9 @@ with the training targets built on the same tokens:
   voxel diffusion;
 - the decoded centre error of the supervised tokens, by their distance from the object's centre;
 - at each object's centre token (the heatmap target's peak), the error of each part of the regressed box
-  and its 3D IoU, as it is and with the true centre put in: which part keeps a box under IoU 0.7.
+  and its 3D IoU, as it is and with the true centre put in: which part keeps a box under IoU 0.7;
+- LEVEL_1 vehicles by length: the network's strongest vehicle heatmap value inside the box, and the
+  share the shipped boxes find at 3D IoU 0.1 and at 0.7.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ VARIANTS = ("network", "network_nms", "net_heat_net_box", "net_heat_target_box",
             "target_heat_target_box")
 DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of the centre-error table
 NMS_IOU = 0.1
+LENGTH_EDGES = (4.0, 7.0)  # metres: the vehicle size buckets of lef_runtime.geometry.size_bucket
 
 
 class Recorder(TorchBackend):
@@ -95,6 +98,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     covered = {name: {"objects": 0, "pillars": 0, "tokens": 0} for name in names}
     errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
     parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
+    vehicles = []  # per LEVEL_1 vehicle: length, strongest heatmap value inside, best IoU of a shipped box
     for seed in progress(seeds, "sequences", len(seeds), "seq"):
         detector.reset()
         for frame in progress(iter_sequence(seed, frames, SimConfig()), f"seed {seed}", frames, "frame"):
@@ -124,10 +128,11 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
             _coverage(g, recorder.inputs, out, gt, covered)
             _centre_errors(g, out, targets, labels, errors)
             _part_errors(g, out, targets, gt, parts)
+            _vehicle_lengths(g, out, gt, shipped, vehicles)
     report = {"settings": {"seeds": list(seeds), "frames": frames, "min_box_score": model.cfg.min_box_score,
                            "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
               "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {},
-              "at_the_centre_token": {}}
+              "at_the_centre_token": {}, "vehicles_by_length": _by_length(vehicles)}
     if alphas:
         report["alpha_sweep"] = []
         for (a, nms), preds in swept.items():
@@ -217,6 +222,37 @@ def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict) -> None:
         parts[name].extend(values[label == k].tolist())
 
 
+def _vehicle_lengths(g: c.Grid, out: dict, gt: dict, shipped: dict, vehicles: list) -> None:
+    pick = (gt["labels"] == 0) & (gt["num_points"] >= LEVEL_1_MIN_POINTS)
+    if not pick.any():
+        return
+    boxes = gt["boxes"][pick].astype(np.float64)
+    xy = token_centres(g, out["token_coords"]).numpy() - boxes[:, None, :2]  # (G, T, 2)
+    cos, sin = np.cos(boxes[:, 6])[:, None], np.sin(boxes[:, 6])[:, None]
+    valid = out["token_valid"].numpy()
+    inside = ((np.abs(xy[..., 0] * cos + xy[..., 1] * sin) <= boxes[:, 3:4] / 2)
+              & (np.abs(-xy[..., 0] * sin + xy[..., 1] * cos) <= boxes[:, 4:5] / 2) & valid)
+    heat = torch.sigmoid(out["heat_logits"][:, 0]).numpy()
+    strongest = np.where(inside, heat[None], 0.0).max(axis=1)
+    found = shipped["boxes"][shipped["labels"] == 0].astype(np.float64)
+    best = iou_3d(boxes, found).max(axis=1) if len(found) else np.zeros(len(boxes))
+    vehicles.extend(zip(boxes[:, 3].tolist(), strongest.tolist(), best.tolist(), strict=True))
+
+
+def _by_length(vehicles: list) -> dict:
+    rows = np.array(vehicles).reshape(-1, 3)
+    bucket = np.digitize(rows[:, 0], LENGTH_EDGES)
+    report = {}
+    for b, name in enumerate((f"<{LENGTH_EDGES[0]:g} m", f"{LENGTH_EDGES[0]:g}-{LENGTH_EDGES[1]:g} m",
+                              f">{LENGTH_EDGES[1]:g} m")):
+        r = rows[bucket == b]
+        report[name] = {"objects": len(r),
+                        "median_strongest_heat": float(np.median(r[:, 1])) if len(r) else None,
+                        "found_iou_0.1": float((r[:, 2] >= 0.1).mean()) if len(r) else None,
+                        "found_iou_0.7": float((r[:, 2] >= 0.7).mean()) if len(r) else None}
+    return report
+
+
 def format_report(report: dict) -> str:
     """The three tables as text."""
     names = list(report["centre_cell_has_token"])
@@ -247,6 +283,13 @@ def format_report(report: dict) -> str:
                      f"{r['log_width']:>8.3f}{r['log_height']:>8.3f}{r['heading_deg']:>9.1f}{r['iou_3d']:>6.2f}"
                      f"{100 * r['iou_3d_at_least_0.7']:>6.0f}%"
                      f"{100 * r['iou_3d_true_centre_at_least_0.7']:>7.0f}%")
+    lines += ["", "LEVEL_1 vehicles by length: the strongest vehicle heatmap value inside the box (median), "
+              "and the share a shipped box finds at 3D IoU 0.1 / 0.7",
+              f"{'length':<12}{'objects':>8}{'heat':>7}{'IoU 0.1':>9}{'IoU 0.7':>9}"]
+    for name, r in report["vehicles_by_length"].items():
+        if r["objects"]:
+            lines.append(f"{name:<12}{r['objects']:>8}{r['median_strongest_heat']:>7.2f}"
+                         f"{100 * r['found_iou_0.1']:>8.0f}%{100 * r['found_iou_0.7']:>8.0f}%")
     if report.get("alpha_sweep"):
         lines += ["", f"LEVEL_1 3D AP (%) with the IoU-aware score heat^(1-a) * iou^a, without and with "
                   f"rotated-BEV NMS at {report['settings']['nms_iou']}",

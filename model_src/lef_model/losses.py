@@ -1,4 +1,5 @@
-"""Training losses: L = lambda1 * L_seg + lambda2 * L_center + L_box (paper III-B)."""
+"""Training losses: L = lambda1 * L_seg + lambda2 * L_center + L_box (paper III-B), plus a corner loss on
+the decoded box and the IoU head's term."""
 
 from __future__ import annotations
 
@@ -38,6 +39,42 @@ def box_loss(regression: Tensor, target: Tensor, weight: Tensor) -> Tensor:
     return (loss * weight).sum() / torch.clamp(weight.sum(), min=1.0)
 
 
+def box_corners(centre: Tensor, z: Tensor, size: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
+    """The 8 corners (n, 8, 3) of boxes: centre (n, 2), z (n,), size (n, 3) l, w, h, heading cos, sin (n,)."""
+    signs = torch.tensor([[sx, sy, sz] for sx in (-0.5, 0.5) for sy in (-0.5, 0.5) for sz in (-0.5, 0.5)],
+                         dtype=size.dtype, device=size.device)  # (8, 3)
+    local = signs[None] * size[:, None, :]  # (n, 8, 3)
+    x = centre[:, None, 0] + local[..., 0] * cos[:, None] - local[..., 1] * sin[:, None]
+    y = centre[:, None, 1] + local[..., 0] * sin[:, None] + local[..., 1] * cos[:, None]
+    return torch.stack([x, y, z[:, None] + local[..., 2]], dim=-1)
+
+
+def corner_loss(grid: Grid, coords: Tensor, regression: Tensor, targets: Targets) -> Tensor:
+    """SmoothL1 (metres) between the corners of each supervised token's decoded box and those of its
+    assigned box, the nearer of the box and its 180-degree turn; weighted like `box_loss`.
+
+    The offsets, log sizes and heading are errors in different units in `box_loss`; through the corners
+    they count by what they move the box, so a long vehicle's length and heading weigh what they cost
+    its IoU."""
+    rows = torch.nonzero(targets.regression_weight > 0)[:, 0]
+    if len(rows) == 0:
+        return regression.sum() * 0.0
+    reg, weight = regression[rows], targets.regression_weight[rows]
+    v = grid.voxel_size
+    cell = coords[rows].to(reg.dtype)
+    centre = torch.stack([grid.x_min + (cell[:, 1] + 0.5 + reg[:, 0]) * v,
+                          grid.y_min + (cell[:, 0] + 0.5 + reg[:, 1]) * v], dim=1)
+    norm = torch.sqrt(reg[:, 6] ** 2 + reg[:, 7] ** 2 + 1e-6)
+    pred = box_corners(centre, reg[:, 2], torch.exp(reg[:, 3:6].clamp(-5.0, 4.0)), reg[:, 7] / norm,
+                       reg[:, 6] / norm)
+    box = targets.boxes[targets.assigned[rows]]
+    cos, sin = torch.cos(box[:, 6]), torch.sin(box[:, 6])
+    errors = [F.smooth_l1_loss(pred, box_corners(box[:, :2], box[:, 2], box[:, 3:6], c, s), reduction="none",
+                               beta=0.1).sum(-1).mean(-1) for c, s in ((cos, sin), (-cos, -sin))]
+    loss = torch.minimum(*errors)
+    return (loss * weight).sum() / torch.clamp(weight.sum(), min=1.0)
+
+
 def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     """Binary cross-entropy of the predicted IoU against the IoU of the token's own box, over `mask`."""
     loss = F.binary_cross_entropy_with_logits(logits, target, reduction="none") * mask
@@ -45,16 +82,17 @@ def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
 
 
 def detection_loss(out: dict[str, Tensor], targets: Targets, grid: Grid, seg_weight: float = 1.0,
-                   center_weight: float = 1.0) -> dict[str, Tensor]:
+                   center_weight: float = 1.0, corner_weight: float = 1.0) -> dict[str, Tensor]:
     """The terms and their weighted sum, from the model's stride-1 token outputs (the IoU term where the
     model has an IoU head)."""
     mask = out["token_valid"].to(torch.float32)
     seg = sigmoid_focal_loss(out["seg_logits"], targets.foreground, mask)
     center = center_focal_loss(out["heat_logits"], targets.heatmap, mask)
     box = box_loss(out["regression"], targets.regression, targets.regression_weight)
-    terms = {"seg": seg, "center": center, "box": box}
+    corner = corner_loss(grid, out["token_coords"], out["regression"], targets)
+    terms = {"seg": seg, "center": center, "box": box, "corner": corner}
     if out.get("iou_logits") is not None:
         target, supervised = iou_targets(grid, out["token_coords"], out["regression"], targets)
         terms["iou"] = iou_loss(out["iou_logits"], target, supervised.to(torch.float32))
-    total = seg_weight * seg + center_weight * center + box + terms.get("iou", 0.0)
+    total = seg_weight * seg + center_weight * center + box + corner_weight * corner + terms.get("iou", 0.0)
     return {"loss": total, **terms}

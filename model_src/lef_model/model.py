@@ -26,7 +26,8 @@ from .sparse import cell_ids, index_map, mask_rows
 
 class FusionStage(nn.Module):
     """History fusion: join calibrated history and tau(dt) (2d -> d), then one window attention layer
-    (self: keys are the fused union tokens; cross: the history tokens; mix: both)."""
+    (self: keys are the fused union tokens; cross: the history tokens; mix: both). Both are residual and
+    start as the identity, so LEF can begin from the single-frame model's weights (`lef train --init`)."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -36,6 +37,10 @@ class FusionStage(nn.Module):
         self.memory = nn.Linear(d + cfg.time_dim, d) if cross else None
         self.attention = (WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
                           if cfg.window_fusion else None)
+        if self.attention is not None:  # residual branches zero at the start: the stage starts as identity
+            for layer in (self.attention.proj, self.attention.mlp[-1]):
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
 
     def forward(self, x: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, level) -> Tensor:
         fused, has = self.join(x, history, hist_index, dt)

@@ -53,6 +53,10 @@ class TrainConfig:
     stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
     # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
     sensors: tuple[str, ...] = ()
+    # a checkpoint whose weights start a new run, matched by name and shape (LEF from the single-frame
+    # model: the fusion stage stays fresh and starts as the identity); "" = random initialisation
+    init: str = ""
+    corner_weight: float = 1.0  # the corner loss's weight (0: the loss before the shipped fine-tune)
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
@@ -145,6 +149,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
         model.load_state_dict(deployed.state_dict())  # onto the model's device
         opt.load_state_dict(ckpt["optimizer"])
         step = ckpt["step"]
+    elif cfg.init:
+        initialise_from(model, cfg.init)
     model.train()
     net = model
     if world > 1:
@@ -181,7 +187,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
                                     cfg.model.center_sigma_min).to(device)
-            losses = detection_loss(out, targets, grid)
+            losses = detection_loss(out, targets, grid, corner_weight=cfg.corner_weight)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v.detach()) / cfg.accumulate
@@ -210,6 +216,22 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
     if world > 1:
         dist.barrier()
     return ckpt_path
+
+
+def initialise_from(model: LEF, path: str | Path) -> list[str]:
+    """Copy into `model` the weights of the checkpoint at `path` that it shares by name; returns the names
+    of the model's weights left as initialised. A checkpoint whose shared weights differ in shape (another
+    width) or that shares none is refused."""
+    source = load_checkpoint(path)[0].state_dict()
+    own = model.state_dict()
+    taken = {k: v for k, v in source.items() if k in own}
+    other = [k for k, v in taken.items() if own[k].shape != v.shape]
+    if other or not taken:
+        got = (f"{len(other)} shared weights of another shape, e.g. {other[0]}" if other
+               else "no shared weight")
+        raise InputError("init", f"a checkpoint of the same widths as the model ({path})", got)
+    model.load_state_dict(taken, strict=False)
+    return sorted(set(own) - set(taken))
 
 
 def _as_dict(cfg: TrainConfig) -> dict:

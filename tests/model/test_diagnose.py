@@ -28,10 +28,19 @@ def test_diffusion_gives_more_centre_cells_a_token_than_the_pillars_alone(report
     assert cov["after_diffusion"] > cov["filled_pillars"]
 
 
+def test_the_vehicles_by_length_count_every_level_1_vehicle_once_and_a_strict_find_is_rarer(report):
+    rows = report["vehicles_by_length"]
+    vehicles = report["centre_cell_has_token"]["vehicle"]["objects"]
+    assert sum(r["objects"] for r in rows.values()) == vehicles > 0
+    for r in rows.values():
+        if r["objects"]:
+            assert 0 <= r["median_strongest_heat"] <= 1 and r["found_iou_0.7"] <= r["found_iou_0.1"]
+
+
 def test_the_report_prints_every_table(report):
     text = format_report(report)
     for needle in ("net_heat_target_box", "centre cell has a token", "by distance from the centre",
-                   "centre token", "IoU-aware score"):
+                   "centre token", "IoU-aware score", "vehicles by length"):
         assert needle in text
 
 

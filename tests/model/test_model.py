@@ -15,8 +15,15 @@ from model_fixtures import frame_inputs, random_points, small_config
 
 
 def _model(cfg, seed: int = 0) -> LEF:
+    """A model whose fusion stage is not the identity it starts as (its zero-initialised residual layers
+    drawn at random, as after training), so the history changes the outputs and ties are rare."""
     torch.manual_seed(seed)
-    return LEF(cfg).eval()
+    model = LEF(cfg).eval()
+    if model.fusion is not None:
+        for p in model.fusion.parameters():
+            if not p.any():
+                torch.nn.init.normal_(p, std=0.1)
+    return model
 
 
 def _state(out: dict) -> dict[str, np.ndarray]:
@@ -236,3 +243,25 @@ def test_pillar_net_equals_its_feature_by_feature_definition(fusion):
         want = _pillar_features_as_documented(net, points[kept], num, coords)
     assert (v.num_points > 1).sum() > 10 and want.abs().max() > 0.5
     torch.testing.assert_close(got, want, atol=5e-5, rtol=1e-5)
+
+
+def test_an_untrained_fusion_stage_is_the_identity_so_lef_can_start_from_single_frame_weights():
+    """The fusion stage's residual branches start at zero: with a history present it returns the current
+    features unchanged, and LEF built on a single-frame model's weights gives that model's outputs."""
+    cfg = small_config()
+    torch.manual_seed(0)
+    single = LEF(small_config("none")).eval()
+    lef = LEF(cfg).eval()
+    lef.load_state_dict(single.state_dict(), strict=False)
+    rng = np.random.default_rng(4)
+    inputs = frame_inputs(cfg, random_points(rng, 2000))
+    with torch.no_grad():
+        a, b = single.step(inputs), lef.step(inputs)
+    for name in c.OUTPUT_NAMES:
+        assert torch.allclose(a[name].float(), b[name].float(), atol=1e-6), name
+    x = torch.randn(40, cfg.d_model)
+    history = torch.randn(cfg.grid.history_size, cfg.d_model)
+    hist_index = torch.randint(0, cfg.grid.history_size + 1, (40,))
+    with torch.no_grad():
+        fused, has = lef.fusion.join(x, history, hist_index, torch.tensor([0.1]))
+    assert has.any() and torch.equal(fused, x)

@@ -52,3 +52,30 @@ def test_tokens_outside_every_box_regress_only_near_a_centre_and_small_boxes_wei
     far = (xy - ped[:, :2]).abs().amax(dim=1) > 1.5
     assert far.any() and (t.regression_weight[far] == 0).all()
     assert (t.foreground[~inside] == 0).all() and (t.foreground[inside] == 1).all()
+
+
+def test_the_corner_loss_is_zero_at_the_target_blind_to_a_half_turn_and_weighs_length_by_size():
+    """The decoded box's corners against its box's: zero for the target regression, also with the heading
+    turned by 180 degrees; the same log-length error costs a 12 m bus more than three times what it costs
+    a 4 m car (its corners move three times as far, and SmoothL1 is quadratic below 0.1 m)."""
+    from lef_model.losses import corner_loss
+
+    coords = _all_cells_near(0.0, 0.0, 3.0)
+    valid = torch.ones(len(coords), dtype=torch.bool)
+
+    def loss(length: float, change) -> float:
+        boxes = torch.tensor([[0.0, 0.0, 0.8, length, 2.0, 1.6, 0.4]])
+        t = build_targets(GRID, coords, valid, boxes, torch.tensor([0]), 0.32)
+        reg = t.regression.clone()
+        change(reg)
+        return float(corner_loss(GRID, coords, reg, t))
+
+    def turn(reg):
+        reg[:, 6:8] *= -1
+
+    def longer(reg):
+        reg[:, 3] += 0.1
+
+    assert loss(4.0, lambda reg: None) < 1e-6 and loss(4.0, turn) < 1e-6
+    car, bus = loss(4.0, longer), loss(12.0, longer)
+    assert car > 0.05 and bus > 3.0 * car

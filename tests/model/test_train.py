@@ -10,8 +10,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from lef_model.checkpoint import load_checkpoint
+from lef_model.checkpoint import load_checkpoint, save_checkpoint
 from lef_model.data import SequenceSampler, frame_drop
+from lef_model.model import LEF
 from lef_model.train import TrainConfig, learning_rate, train
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
@@ -145,3 +146,27 @@ def test_training_sequences_draw_their_lidar_from_the_named_presets(tmp_path):
     assert load_checkpoint(tmp_path / "last.pt")[1]["train_config"]["sensors"] == ["os1_64"]
     with pytest.raises(InputError, match="sensors"):
         replace(cfg, sensors=("hdl65",))
+
+
+def test_a_run_can_start_from_another_models_weights_matched_by_name(tmp_path):
+    """--init: LEF starts from a single-frame checkpoint; every weight it shares is copied, only the
+    fusion stage's stay fresh, and the run trains from step 0. A checkpoint of another width is refused."""
+    from lef_model.train import initialise_from
+
+    single = replace(_tiny_train_config(1), model=small_config("none"))
+    train(single, tmp_path / "single")
+    source, _ = load_checkpoint(tmp_path / "single" / "last.pt")
+    lef = LEF(small_config())
+    fresh = initialise_from(lef, tmp_path / "single" / "last.pt")
+    assert fresh and all(name.startswith("fusion.") for name in fresh)
+    for name, value in source.state_dict().items():
+        assert torch.equal(lef.state_dict()[name], value), name
+    train(replace(_tiny_train_config(1), init=str(tmp_path / "single" / "last.pt")), tmp_path / "lef")
+    _, ckpt = load_checkpoint(tmp_path / "lef" / "last.pt")
+    assert ckpt["step"] == 1 and ckpt["train_config"]["init"].endswith("last.pt")
+    base = small_config()
+    narrow = replace(base, d_model=8, heads=1, pfn_dim=8, time_dim=4, grid=replace(base.grid, history_dim=8))
+    (tmp_path / "other").mkdir()
+    save_checkpoint(tmp_path / "other" / "last.pt", LEF(narrow))
+    with pytest.raises(InputError, match="another shape"):
+        initialise_from(lef, tmp_path / "other" / "last.pt")

@@ -8,8 +8,14 @@ import json
 import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes
-from lef_tools.real_eval import (argoverse_frame, evaluate_real, format_real, kitti_frames, nuscenes_frame,
-                                 real_frames)
+from lef_tools.real_eval import (
+    argoverse_frame,
+    evaluate_real,
+    format_real,
+    kitti_frames,
+    nuscenes_frame,
+    real_frames,
+)
 
 
 def _folder(real_data, pattern: str):

@@ -95,6 +95,11 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="offsets the training sequences and sampling (default 0)")
     p.add_argument("--threads", type=COUNT, default=2, help="torch threads per process")
     p.add_argument("--no-resume", action="store_true", help="refuse to continue an existing run folder")
+    p.add_argument("--init", default="", metavar="CHECKPOINT",
+                   help="start a new run from this checkpoint's weights, matched by name and shape (e.g. "
+                   "LEF from the single-frame model; its fusion stage starts as the identity)")
+    p.add_argument("--corner-weight", type=_number(float, 0.0), default=1.0,
+                   help="weight of the corner loss on the decoded box (default 1; 0 leaves it out)")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--sensors", type=_sensor_names, default=(),
                    help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c "
@@ -120,7 +125,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
-                      sensors=args.sensors)
+                      sensors=args.sensors, init=args.init, corner_weight=args.corner_weight)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
@@ -141,7 +146,8 @@ def _train_bar():
         if bar is None:
             bar = tqdm(total=last_step, initial=step - 1, desc="train", unit="step")
         bar.update(1)
-        bar.set_postfix({k: f"{losses[k]:.3f}" for k in ("loss", "seg", "center", "box") if k in losses})
+        shown = ("loss", "seg", "center", "box", "corner")
+        bar.set_postfix({k: f"{losses[k]:.3f}" for k in shown if k in losses})
         if step == last_step:
             bar.close()
     return on_step
