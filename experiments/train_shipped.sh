@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The training of the shipped weights, as it ran: `bash experiments/train_shipped.sh` from the repository
-# root. On this project's 2-core CPU, one thread a run: step 1 took about 2.2 hours, step 2 about 100
+# root. On this project's 2-core CPU, one thread a run: step 1 took about 2.2 hours, step 2 about 110
 # minutes (LEF; the single-frame run beside it about 70). results/model_card.md tells the story.
 set -euo pipefail
 T="--threads 1"
