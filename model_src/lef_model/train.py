@@ -53,8 +53,8 @@ class TrainConfig:
     stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
     # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
     sensors: tuple[str, ...] = ()
-    # a checkpoint whose weights start a new run, matched by name and shape (LEF from the single-frame
-    # model: the fusion stage stays fresh and starts as the identity); "" = random initialisation
+    # a checkpoint whose weights start a new run (not a resumed one), matched by name (LEF from the
+    # single-frame model: the fusion stage stays fresh and starts as the identity); "" = random
     init: str = ""
     corner_weight: float = 1.0  # the corner loss's weight (0: the loss before the shipped fine-tune)
 

@@ -96,8 +96,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=COUNT, default=2, help="torch threads per process")
     p.add_argument("--no-resume", action="store_true", help="refuse to continue an existing run folder")
     p.add_argument("--init", default="", metavar="CHECKPOINT",
-                   help="start a new run from this checkpoint's weights, matched by name and shape (e.g. "
-                   "LEF from the single-frame model; its fusion stage starts as the identity)")
+                   help="start a new run from this checkpoint's weights, matched by name; another width "
+                   "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
+                   "identity). A run folder that resumes ignores it")
     p.add_argument("--corner-weight", type=_number(float, 0.0), default=1.0,
                    help="weight of the corner loss on the decoded box (default 1; 0 leaves it out)")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
