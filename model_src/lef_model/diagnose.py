@@ -25,6 +25,7 @@ import torch
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
+from lef_runtime.geometry import points_in_boxes
 from lef_runtime.iou import iou_3d
 from lef_runtime.postprocess import nms_bev
 from lef_tools.evaluation import ground_truth_of
@@ -227,11 +228,11 @@ def _vehicle_lengths(g: c.Grid, out: dict, gt: dict, shipped: dict, vehicles: li
     if not pick.any():
         return
     boxes = gt["boxes"][pick].astype(np.float64)
-    xy = token_centres(g, out["token_coords"]).numpy() - boxes[:, None, :2]  # (G, T, 2)
-    cos, sin = np.cos(boxes[:, 6])[:, None], np.sin(boxes[:, 6])[:, None]
-    valid = out["token_valid"].numpy()
-    inside = ((np.abs(xy[..., 0] * cos + xy[..., 1] * sin) <= boxes[:, 3:4] / 2)
-              & (np.abs(-xy[..., 0] * sin + xy[..., 1] * cos) <= boxes[:, 4:5] / 2) & valid)
+    flat = boxes.copy()
+    flat[:, 2] = 0.0  # BEV: the token centres are put at each box's height
+    xy = token_centres(g, out["token_coords"]).numpy()
+    cells = np.column_stack([xy, np.zeros(len(xy))])
+    inside = points_in_boxes(cells, flat).T & out["token_valid"].numpy()  # (G, T)
     heat = torch.sigmoid(out["heat_logits"][:, 0]).numpy()
     strongest = np.where(inside, heat[None], 0.0).max(axis=1)
     found = shipped["boxes"][shipped["labels"] == 0].astype(np.float64)

@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from lef_runtime.contract import Grid
 from torch import Tensor
 
+from .heads import decode_boxes
 from .targets import Targets, iou_targets
 
 
@@ -60,13 +61,9 @@ def corner_loss(grid: Grid, coords: Tensor, regression: Tensor, targets: Targets
     if len(rows) == 0:
         return regression.sum() * 0.0
     reg, weight = regression[rows], targets.regression_weight[rows]
-    v = grid.voxel_size
-    cell = coords[rows].to(reg.dtype)
-    centre = torch.stack([grid.x_min + (cell[:, 1] + 0.5 + reg[:, 0]) * v,
-                          grid.y_min + (cell[:, 0] + 0.5 + reg[:, 1]) * v], dim=1)
-    norm = torch.sqrt(reg[:, 6] ** 2 + reg[:, 7] ** 2 + 1e-6)
-    pred = box_corners(centre, reg[:, 2], torch.exp(reg[:, 3:6].clamp(-5.0, 4.0)), reg[:, 7] / norm,
-                       reg[:, 6] / norm)
+    decoded = decode_boxes(grid, coords[rows], reg)
+    norm = torch.sqrt(reg[:, 6] ** 2 + reg[:, 7] ** 2 + 1e-6)  # the heading's cos, sin without atan2
+    pred = box_corners(decoded[:, :2], decoded[:, 2], decoded[:, 3:6], reg[:, 7] / norm, reg[:, 6] / norm)
     box = targets.boxes[targets.assigned[rows]]
     cos, sin = torch.cos(box[:, 6]), torch.sin(box[:, 6])
     errors = [F.smooth_l1_loss(pred, box_corners(box[:, :2], box[:, 2], box[:, 3:6], c, s), reduction="none",
