@@ -43,6 +43,17 @@ def crop_grid(grid: Grid, half: float, pillars: int, history: int) -> Grid:
                    history_size=history, max_boxes=min(grid.max_boxes, 128))
 
 
+def overlaps_grid(boxes: np.ndarray, grid: Grid) -> np.ndarray:
+    """(G,) bool: the box's BEV footprint (its axis-aligned bound) reaches into the grid. A crop keeps
+    every box it cuts, not only those whose centre it holds: a bus whose centre lies past the crop's
+    edge would otherwise teach its visible half as background."""
+    cos, sin = np.abs(np.cos(boxes[:, 6])), np.abs(np.sin(boxes[:, 6]))
+    half_x = (boxes[:, 3] * cos + boxes[:, 4] * sin) / 2
+    half_y = (boxes[:, 3] * sin + boxes[:, 4] * cos) / 2
+    return ((boxes[:, 0] + half_x >= grid.x_min) & (boxes[:, 0] - half_x < grid.x_max)
+            & (boxes[:, 1] + half_y >= grid.y_min) & (boxes[:, 1] - half_y < grid.y_max))
+
+
 class SequenceSampler:
     """Frames of one simulated sequence turned into recurrent training samples on a crop grid.
 
@@ -51,8 +62,10 @@ class SequenceSampler:
     (both frames of a pass moved by the same offset), deployment on the full grid.
     """
 
-    def __init__(self, seed: int, num_frames: int, cfg: ModelConfig, sim: SimConfig | None = None) -> None:
+    def __init__(self, seed: int, num_frames: int, cfg: ModelConfig, sim: SimConfig | None = None,
+                 keep_cut_boxes: bool = True) -> None:
         self.cfg = cfg
+        self.keep_cut_boxes = keep_cut_boxes  # False: only the boxes whose centre the crop holds
         self.frames = simulate_sequence(seed, num_frames, sim).frames
 
     def passes(self, indices: list[int], centre: tuple[float, float] = (0.0, 0.0)) -> list[Pass]:
@@ -76,8 +89,11 @@ class SequenceSampler:
         moved = points.copy()
         moved[:, :2] += shift[:2, 3]
         boxes = transform_boxes(shift, frame.boxes)
-        inside = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max)
-                  & (boxes[:, 1] >= grid.y_min) & (boxes[:, 1] < grid.y_max))
+        if self.keep_cut_boxes:
+            inside = overlaps_grid(boxes, grid)
+        else:
+            inside = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max)
+                      & (boxes[:, 1] >= grid.y_min) & (boxes[:, 1] < grid.y_max))
         prev_from_cur, dt = None, 0.0
         if prev is not None:
             prev_from_cur = shift @ relative_pose(prev.pose, frame.pose) @ np.linalg.inv(shift)

@@ -38,12 +38,17 @@ def token_centres(grid: Grid, coords: Tensor) -> Tensor:
 
 @torch.no_grad()
 def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labels: Tensor,
-                  sigma_min: float) -> Targets:
+                  sigma_min: float, length_sigma_divisor: float = 0.0) -> Targets:
     """CenterPoint-style targets for one frame.
 
     boxes (G, 7) and labels (G,) in the current vehicle frame. Each box's heatmap is a Gaussian with
-    sigma = max(sigma_min, min(l, w) / 4) around its centre; the valid token nearest to the centre is the
-    positive (value 1), so a centre in an empty cell still has a peak.
+    sigma = max(sigma_min, min(l, w) / 4) around its centre; with `length_sigma_divisor` n > 0 it is
+    stretched along the box's length to max(sigma, l / n), which changes only boxes longer than about
+    n / 4 of their width (n = 12: buses and trucks, not cars), so that a long body whose centre is hard to
+    place along it is not trained as background a metre from the peak. The valid token nearest to a
+    centre inside the grid is the positive (value 1), so a centre in an empty cell still has a peak; a box
+    whose centre lies outside the grid (a training crop cutting a long vehicle) has no peak, but its
+    tokens are foreground and regress it.
 
     Regression: tokens whose Gaussian value is >= 0.5 regress the box with the largest value there,
     weighted by that value. Every token inside a box also regresses it (the box with the largest Gaussian
@@ -69,9 +74,12 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
 
     dist2 = (d**2).sum(-1)  # (T, G)
     sigma = torch.clamp(torch.minimum(boxes[:, 3], boxes[:, 4]) / 4, min=sigma_min)
-    gauss = torch.exp(-dist2 / (2 * sigma**2)) * valid[:, None]  # (T, G)
+    sigma_l = torch.maximum(sigma, boxes[:, 3] / length_sigma_divisor) if length_sigma_divisor > 0 else sigma
+    gauss = torch.exp(-local_x**2 / (2 * sigma_l**2) - local_y**2 / (2 * sigma**2)) * valid[:, None]  # (T, G)
     nearest = torch.where(valid[:, None], dist2, torch.full_like(dist2, 1e9)).argmin(dim=0)  # (G,)
-    near_enough = dist2[nearest, torch.arange(boxes.shape[0])] <= (boxes[:, 3:5].amax(1) / 2) ** 2
+    in_grid = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max) & (boxes[:, 1] >= grid.y_min)
+               & (boxes[:, 1] < grid.y_max))
+    near_enough = (dist2[nearest, torch.arange(boxes.shape[0])] <= (boxes[:, 3:5].amax(1) / 2) ** 2) & in_grid
     gauss[nearest[near_enough], torch.arange(boxes.shape[0])[near_enough]] = 1.0
     one_hot = torch.nn.functional.one_hot(labels.long(), classes).to(torch.float32)  # (G, C)
     heat = (gauss[:, :, None] * one_hot[None]).amax(dim=1)  # (T, C)

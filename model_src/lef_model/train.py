@@ -26,6 +26,8 @@ from .model import LEF
 from .targets import build_targets
 
 TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; validation uses seeds below it
+TARGETS = ("round", "long")  # TrainConfig.targets
+LENGTH_SIGMA_DIVISOR = 12.0  # "long" targets: the heatmap's sigma along a box is at least its length / 12
 
 
 @dataclass(frozen=True)
@@ -57,8 +59,14 @@ class TrainConfig:
     # single-frame model: the fusion stage stays fresh and starts as the identity); "" = random
     init: str = ""
     corner_weight: float = 1.0  # the corner loss's weight (0: the loss before the shipped fine-tune)
+    # "long": a crop keeps the boxes it cuts (their visible part is foreground, with no heatmap peak)
+    # and the heatmap is stretched along long boxes (targets.build_targets); "round": only the boxes
+    # whose centre the crop holds, round heatmaps (the targets before the third fine-tune)
+    targets: str = "long"
 
     def __post_init__(self) -> None:
+        if self.targets not in TARGETS:
+            raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
         if unknown:
             raise InputError("sensors", f"names from {sorted(SENSOR_PRESETS)}", ", ".join(unknown))
@@ -69,6 +77,7 @@ class TrainConfig:
         values["model"] = ModelConfig.from_dict(values["model"])
         values["crop_coarse"] = tuple(values["crop_coarse"])
         values["sensors"] = tuple(values.get("sensors", ()))
+        values.setdefault("targets", "round")  # a run from before TrainConfig.targets
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
@@ -173,7 +182,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             if seq != sampler_id:
                 seq_seed = TRAIN_SEED_BASE + cfg.seed * 100_000 + seq
                 sim = cfg.sequence_sim(seq_seed)
-                sampler = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg, sim)
+                sampler = SequenceSampler(seq_seed, cfg.frames_per_sequence, crop_cfg, sim,
+                                          keep_cut_boxes=cfg.targets == "long")
                 sampler_id = seq
             rng = np.random.default_rng([cfg.seed, sample])
             target = int(rng.integers(cfg.history_window, cfg.frames_per_sequence))
@@ -186,7 +196,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             out, last = unroll(net, sampler.passes(indices, centre), grid, device)
             targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
-                                    cfg.model.center_sigma_min).to(device)
+                                    cfg.model.center_sigma_min,
+                                    LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0).to(device)
             losses = detection_loss(out, targets, grid, corner_weight=cfg.corner_weight)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():

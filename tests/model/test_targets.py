@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from lef_model.targets import INSIDE_WEIGHT, build_targets, token_centres
 from lef_runtime.contract import Grid
@@ -79,3 +80,38 @@ def test_the_corner_loss_is_zero_at_the_target_blind_to_a_half_turn_and_weighs_l
     assert loss(4.0, lambda reg: None) < 1e-6 and loss(4.0, turn) < 1e-6
     car, bus = loss(4.0, longer), loss(12.0, longer)
     assert car > 0.05 and bus > 3.0 * car
+
+
+def test_long_targets_stretch_the_heatmap_along_a_bus_but_not_a_car():
+    """With a length divisor of 12 the Gaussian of a 12 m bus reaches 1.5 m along it at about 0.34 (0.07
+    round), across it stays as it was, and a 4.4 m car's heatmap is unchanged."""
+    coords = _all_cells_near(0.0, 0.0, 7.0)
+    valid = torch.ones(len(coords), dtype=torch.bool)
+    xy = token_centres(GRID, coords)
+
+    def heat(box, divisor, x, y):
+        t = build_targets(GRID, coords, valid, torch.tensor([box]), torch.tensor([0]), 0.32, divisor)
+        return float(t.heatmap[((xy - torch.tensor([x, y])).abs() < 0.17).all(dim=1), 0].max())
+
+    bus, car = [0.0, 0.0, 1.6, 12.0, 2.5, 3.2, 0.0], [0.0, 0.0, 0.8, 4.4, 1.9, 1.6, 0.0]
+    assert heat(bus, 0.0, 1.5, 0.0) < 0.1 and 0.25 < heat(bus, 12.0, 1.5, 0.0) < 0.45
+    assert heat(bus, 12.0, 0.0, 1.0) == pytest.approx(heat(bus, 0.0, 0.0, 1.0), rel=0.05)  # cells 0.16 m off
+    for x, y in ((0.5, 0.0), (1.0, 0.3), (0.0, 0.6)):
+        assert heat(car, 12.0, x, y) == heat(car, 0.0, x, y)
+
+
+def test_a_box_whose_centre_lies_outside_the_grid_is_foreground_and_regressed_without_a_peak():
+    """A bus cut by the grid's edge (a training crop): its tokens inside the grid are foreground and
+    regress it, but no token takes the heatmap peak at the edge."""
+    edge = GRID.x_max
+    bus = torch.tensor([[edge + 2.0, 0.0, 1.6, 12.0, 2.5, 3.2, 0.0]])
+    coords = _all_cells_near(edge - 2.0, 0.0, 1.1)
+    coords = coords[coords[:, 1] < GRID.cols]
+    valid = torch.ones(len(coords), dtype=torch.bool)
+    t = build_targets(GRID, coords, valid, bus, torch.tensor([0]), 0.32, 12.0)
+    assert (t.foreground == 1).all() and (t.regression_weight > 0).all()
+    assert float(t.heatmap.max()) < 0.5
+    inside = bus.clone()
+    inside[0, 0] = edge - 1.0  # the same bus with its centre in the grid has its peak
+    peak = build_targets(GRID, coords, valid, inside, torch.tensor([0]), 0.32, 12.0).heatmap.max()
+    assert float(peak) == 1.0

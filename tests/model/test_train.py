@@ -170,3 +170,29 @@ def test_a_run_can_start_from_another_models_weights_matched_by_name(tmp_path):
     save_checkpoint(tmp_path / "other" / "last.pt", LEF(narrow))
     with pytest.raises(InputError, match="another shape"):
         initialise_from(lef, tmp_path / "other" / "last.pt")
+
+
+def test_a_crop_keeps_the_boxes_it_cuts_only_with_long_targets():
+    """overlaps_grid keeps a bus whose centre lies past the crop's edge but whose body reaches into it,
+    and drops one wholly outside; the sampler keeps cut boxes unless told not to ("round" targets)."""
+    from lef_model.data import crop_grid, overlaps_grid
+
+    crop = crop_grid(small_config().grid, 9.6, 128, 32)
+    boxes = np.array([[15.0, 0.0, 1.6, 12.0, 2.5, 3.2, 0.0],  # centre out, front 9 m into the crop
+                      [15.0, 0.0, 1.6, 12.0, 2.5, 3.2, np.pi / 2],  # turned across: wholly outside
+                      [0.0, 0.0, 0.8, 4.4, 1.9, 1.6, 0.3]])
+    assert overlaps_grid(boxes, crop).tolist() == [True, False, True]
+    cfg = replace(small_config(), grid=crop)
+    kept = [SequenceSampler(1_000_123, 2, cfg, keep_cut_boxes=keep).passes([1])[0].boxes
+            for keep in (True, False)]
+    centres_in = (np.abs(kept[0][:, :2]) < 9.6).all(axis=1)
+    assert len(kept[1]) == int(centres_in.sum()) and len(kept[0]) > len(kept[1])  # this frame has a cut box
+    assert (np.abs(kept[1][:, :2]) < 9.6).all()
+
+
+def test_the_targets_option_is_checked_and_an_older_run_reads_as_round():
+    with pytest.raises(InputError, match="targets"):
+        replace(_tiny_train_config(1), targets="square")
+    stored = json.loads(json.dumps(__import__("dataclasses").asdict(_tiny_train_config(1))))
+    del stored["targets"]
+    assert TrainConfig.from_dict(stored).targets == "round"
