@@ -12,8 +12,9 @@ with the training targets built on the same tokens:
 - the decoded centre error of the supervised tokens, by their distance from the object's centre;
 - at each object's centre token (the heatmap target's peak), the error of each part of the regressed box
   and its 3D IoU, as it is and with the true centre put in: which part keeps a box under IoU 0.7;
-- LEVEL_1 vehicles by length: the network's strongest vehicle heatmap value inside the box, and the
-  share the shipped boxes find at 3D IoU 0.1 and at 0.7.
+- LEVEL_1 vehicles by length: the network's strongest vehicle heatmap value inside the box, the share
+  the shipped boxes find at 3D IoU 0.1 and at 0.7, and at the centre token the regressed box's median 3D
+  IoU and the share whose heading is more than 10 degrees off.
 """
 
 from __future__ import annotations
@@ -100,6 +101,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     errors = {name: [] for name in names}  # (distance, centre error) of supervised tokens
     parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
     vehicles = []  # per LEVEL_1 vehicle: length, strongest heatmap value inside, best IoU of a shipped box
+    centre_boxes = []  # per LEVEL_1 vehicle with a centre token: length, heading error (deg), 3D IoU there
     for seed in progress(seeds, "sequences", len(seeds), "seq"):
         detector.reset()
         for frame in progress(iter_sequence(seed, frames, SimConfig()), f"seed {seed}", frames, "frame"):
@@ -128,12 +130,12 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
                 swept[(a, True)].append({k: v[order] for k, v in got.items()})
             _coverage(g, recorder.inputs, out, gt, covered)
             _centre_errors(g, out, targets, labels, errors)
-            _part_errors(g, out, targets, gt, parts)
+            _part_errors(g, out, targets, gt, parts, centre_boxes)
             _vehicle_lengths(g, out, gt, shipped, vehicles)
     report = {"settings": {"seeds": list(seeds), "frames": frames, "min_box_score": model.cfg.min_box_score,
                            "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
               "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {},
-              "at_the_centre_token": {}, "vehicles_by_length": _by_length(vehicles)}
+              "at_the_centre_token": {}, "vehicles_by_length": _by_length(vehicles, centre_boxes)}
     if alphas:
         report["alpha_sweep"] = []
         for (a, nms), preds in swept.items():
@@ -197,8 +199,9 @@ def _centre_errors(g: c.Grid, out: dict, targets, labels: torch.Tensor, errors: 
         errors[name].extend(zip(distance[pick].tolist(), error[pick].tolist(), strict=True))
 
 
-def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict) -> None:
-    """Per LEVEL_1 object, at the token the heatmap target peaks on: the regressed box's errors."""
+def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict, centre_boxes: list) -> None:
+    """Per LEVEL_1 object, at the token the heatmap target peaks on: the regressed box's errors (and per
+    vehicle its length, heading error and IoU into centre_boxes)."""
     peaks = targets.heatmap.amax(dim=1) >= 1.0
     rows = torch.nonzero(peaks)[:, 0]
     if len(rows) == 0:
@@ -221,6 +224,9 @@ def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict) -> None:
                           torch.from_numpy(iou_centred).float()], dim=1)
     for k, name in enumerate(g.class_names):
         parts[name].extend(values[label == k].tolist())
+    vehicle = label == 0
+    heading, iou = values[vehicle, 5].tolist(), values[vehicle, 6].tolist()
+    centre_boxes.extend(zip(box[vehicle, 3].tolist(), heading, iou, strict=True))
 
 
 def _vehicle_lengths(g: c.Grid, out: dict, gt: dict, shipped: dict, vehicles: list) -> None:
@@ -240,9 +246,11 @@ def _vehicle_lengths(g: c.Grid, out: dict, gt: dict, shipped: dict, vehicles: li
     vehicles.extend(zip(boxes[:, 3].tolist(), strongest.tolist(), best.tolist(), strict=True))
 
 
-def _by_length(vehicles: list) -> dict:
+def _by_length(vehicles: list, centre_boxes: list) -> dict:
     rows = np.array(vehicles).reshape(-1, 3)
     bucket = np.digitize(rows[:, 0], LENGTH_EDGES)
+    at_centre = np.array(centre_boxes).reshape(-1, 3)
+    centre_bucket = np.digitize(at_centre[:, 0], LENGTH_EDGES)
     report = {}
     for b, name in enumerate((f"<{LENGTH_EDGES[0]:g} m", f"{LENGTH_EDGES[0]:g}-{LENGTH_EDGES[1]:g} m",
                               f">{LENGTH_EDGES[1]:g} m")):
@@ -251,6 +259,10 @@ def _by_length(vehicles: list) -> dict:
                         "median_strongest_heat": float(np.median(r[:, 1])) if len(r) else None,
                         "found_iou_0.1": float((r[:, 2] >= 0.1).mean()) if len(r) else None,
                         "found_iou_0.7": float((r[:, 2] >= 0.7).mean()) if len(r) else None}
+        a = at_centre[centre_bucket == b]
+        report[name] |= {"centre_token_objects": len(a),
+                         "centre_token_iou_3d": float(np.median(a[:, 2])) if len(a) else None,
+                         "centre_token_heading_over_10_deg": float((a[:, 1] > 10).mean()) if len(a) else None}
     return report
 
 
@@ -285,12 +297,16 @@ def format_report(report: dict) -> str:
                      f"{100 * r['iou_3d_at_least_0.7']:>6.0f}%"
                      f"{100 * r['iou_3d_true_centre_at_least_0.7']:>7.0f}%")
     lines += ["", "LEVEL_1 vehicles by length: the strongest vehicle heatmap value inside the box (median), "
-              "and the share a shipped box finds at 3D IoU 0.1 / 0.7",
-              f"{'length':<12}{'objects':>8}{'heat':>7}{'IoU 0.1':>9}{'IoU 0.7':>9}"]
+              "the share a shipped box finds at 3D IoU 0.1 / 0.7, and at the centre token the median 3D IoU "
+              "and the share with the heading > 10 degrees off",
+              f"{'length':<12}{'objects':>8}{'heat':>7}{'IoU 0.1':>9}{'IoU 0.7':>9}{'centre IoU':>11}"
+              f"{'head>10':>9}"]
     for name, r in report["vehicles_by_length"].items():
         if r["objects"]:
+            iou, turned = r["centre_token_iou_3d"], r["centre_token_heading_over_10_deg"]
             lines.append(f"{name:<12}{r['objects']:>8}{r['median_strongest_heat']:>7.2f}"
-                         f"{100 * r['found_iou_0.1']:>8.0f}%{100 * r['found_iou_0.7']:>8.0f}%")
+                         f"{100 * r['found_iou_0.1']:>8.0f}%{100 * r['found_iou_0.7']:>8.0f}%"
+                         + ("" if iou is None else f"{iou:>11.2f}{100 * turned:>8.0f}%"))
     if report.get("alpha_sweep"):
         lines += ["", f"LEVEL_1 3D AP (%) with the IoU-aware score heat^(1-a) * iou^a, without and with "
                   f"rotated-BEV NMS at {report['settings']['nms_iou']}",

@@ -37,10 +37,21 @@ def test_the_vehicles_by_length_count_every_level_1_vehicle_once_and_a_strict_fi
             assert 0 <= r["median_strongest_heat"] <= 1 and r["found_iou_0.7"] <= r["found_iou_0.1"]
 
 
+def test_the_centre_token_figures_by_length_cover_the_vehicles_of_the_centre_token_table(report):
+    """Every vehicle with a centre token falls in one length bucket; IoU and the turned share are
+    fractions."""
+    rows = report["vehicles_by_length"].values()
+    vehicles = report["at_the_centre_token"]["vehicle"]["objects"]
+    assert sum(r["centre_token_objects"] for r in rows) == vehicles > 0
+    for r in rows:
+        if r["centre_token_objects"]:
+            assert 0 <= r["centre_token_iou_3d"] <= 1 and 0 <= r["centre_token_heading_over_10_deg"] <= 1
+
+
 def test_the_report_prints_every_table(report):
     text = format_report(report)
     for needle in ("net_heat_target_box", "centre cell has a token", "by distance from the centre",
-                   "centre token", "IoU-aware score", "vehicles by length"):
+                   "centre token", "IoU-aware score", "vehicles by length", "head>10"):
         assert needle in text
 
 
