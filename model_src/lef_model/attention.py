@@ -20,6 +20,7 @@ class Partition:
     set_size: int
     picks: Tensor  # (n_sets * set_size,) the token each slot reads (empty slots: the last token)
     position: Tensor  # (n_sets * set_size, d) sinusoidal in-window position of each slot's token
+    offset: Tensor  # (n_sets * set_size, 2) each slot's cell (row, col) less its set's first, in windows
 
     def gather(self, x: Tensor) -> Tensor:
         """Token rows (T, C) -> slot rows (n_sets * set_size, C)."""
@@ -30,8 +31,11 @@ def partition(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int
               set_size: int, dim: int) -> Partition:
     slot, slot_token, n_sets = window_slots(coords, valid, shape, window, shift, set_size)
     picks = slot_token.clamp(max=coords.shape[0] - 1)
-    position = window_position(torch.index_select(coords, 0, picks), window, shift, dim)
-    return Partition(slot, slot_token, n_sets, set_size, picks, position)
+    cells = torch.index_select(coords, 0, picks)
+    position = window_position(cells, window, shift, dim)
+    sets = cells.to(torch.float32).reshape(n_sets, set_size, 2)
+    offset = ((sets - sets[:, :1]) / window).reshape(n_sets * set_size, 2)  # small numbers: exact moments
+    return Partition(slot, slot_token, n_sets, set_size, picks, position, offset)
 
 
 def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor:
@@ -42,8 +46,12 @@ def window_position(coords: Tensor, window: int, shift: int, dim: int) -> Tensor
     return cells.reshape(window * window, dim)[inner[:, 0] * window + inner[:, 1]]  # one gather
 
 
+GEOMETRY = 5  # per head: the attended keys' mean row and column offset and 3 second moments
+
+
 def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Tensor, slot_token: Tensor,
-                  n_sets: int, set_size: int, heads: int, self_keys: bool) -> Tensor:
+                  n_sets: int, set_size: int, heads: int, self_keys: bool, offset: Tensor | None = None
+                  ) -> Tensor:
     """Masked multi-head attention inside each set of slots.
 
     q (n_sets * G, d) and each key source's k, v (n_sets * G, d) are slot rows (`Partition.gather`);
@@ -53,6 +61,12 @@ def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Te
     caller masks them. self_keys: the first source's key_valid is the queries' own validity, so every
     valid query has a valid key (itself) and masked keys get exactly 0 weight from the softmax alone.
     Empty slots are masked as keys and nothing reads their outputs.
+
+    offset (n_sets * G, 2): each slot's cell. With it, every head also reports where the keys it attends
+    to lie: the attention-weighted mean of their row and column offsets from the query and the three
+    second moments (rr, rc, cc) of those offsets, appended after the d output channels ((T, d + 5 heads)).
+    The values carry no position, so without these moments a token learns its neighbours' features but not
+    how they are arranged: an object's orientation is invisible to it.
     """
     t = slot.shape[0]
     d = q.shape[1]
@@ -70,8 +84,31 @@ def set_attention(q: Tensor, keys: list[tuple[Tensor, Tensor, Tensor]], slot: Te
     attn = torch.softmax(scores, dim=-1)
     if not self_keys:  # a query whose keys are all masked would otherwise spread its weight over them
         attn = attn * mask
-    out = (attn @ v_all).reshape(heads, n_sets * set_size, dh)
-    return torch.index_select(out, 1, slot.clamp(max=n_sets * set_size - 1)).transpose(0, 1).reshape(t, d)
+    rows = slot.clamp(max=n_sets * set_size - 1)
+
+    def per_token(x: Tensor) -> Tensor:  # (h, S * G, c) -> (T, h * c)
+        return torch.index_select(x, 1, rows).transpose(0, 1).reshape(t, heads * x.shape[2])
+
+    out = per_token((attn @ v_all).reshape(heads, n_sets * set_size, dh))
+    if offset is None:
+        return out
+    return torch.cat([out, per_token(_moments(attn, offset, n_sets, set_size, len(keys)))], dim=1)
+
+
+def _moments(attn: Tensor, offset: Tensor, n_sets: int, set_size: int, sources: int) -> Tensor:
+    """(h, S, G, G * sources) attention weights and slot cells (S * G, 2) -> (h, S * G, 5): per query i,
+    sum_j a_ij d_j for d = (row, col) offsets c_j - c_i, and sum_j a_ij of d_r^2, d_r d_c, d_c^2 (every
+    source's keys are the same slots)."""
+    c = offset.reshape(n_sets, set_size, 2)
+    r, col = c[..., 0], c[..., 1]  # (S, G)
+    powers = torch.stack([r, col, r * r, r * col, col * col], dim=-1)  # (S, G, 5)
+    sums = attn @ torch.cat([powers] * sources, dim=1)  # (h, S, G, 5): sum_j a_ij powers_j
+    total = attn.sum(dim=-1)  # (h, S, G): 1, or 0 for a query with no valid key
+    sr, sc, srr, src, scc = sums.unbind(-1)
+    moments = torch.stack([sr - total * r, sc - total * col, srr - 2 * r * sr + total * r * r,
+                           src - r * sc - col * sr + total * r * col, scc - 2 * col * sc + total * col * col],
+                          dim=-1)
+    return moments.reshape(attn.shape[0], n_sets * set_size, GEOMETRY)
 
 
 class WindowAttentionLayer(nn.Module):
@@ -80,7 +117,8 @@ class WindowAttentionLayer(nn.Module):
     With a memory (cross / mix attention) the keys and values come from the memory tokens, or from both.
     """
 
-    def __init__(self, dim: int, heads: int, ffn_ratio: int, keys: str = "self") -> None:
+    def __init__(self, dim: int, heads: int, ffn_ratio: int, keys: str = "self", geometry: bool = False
+                 ) -> None:
         super().__init__()
         self.heads, self.keys = heads, keys
         self.norm1 = nn.LayerNorm(dim)
@@ -88,6 +126,12 @@ class WindowAttentionLayer(nn.Module):
         self.v = nn.Linear(dim, dim)
         self.memory_kv = nn.Linear(dim, 2 * dim) if keys in ("cross", "mix") else None
         self.proj = nn.Linear(dim, dim)
+        # the heads' key moments (set_attention's offset) -> d; zero at first, so a layer trained without
+        # them starts as it was
+        self.geometry = nn.Linear(GEOMETRY * heads, dim) if geometry else None
+        if self.geometry is not None:
+            nn.init.zeros_(self.geometry.weight)
+            nn.init.zeros_(self.geometry.bias)
         self.norm2 = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, ffn_ratio * dim), nn.GELU(), nn.Linear(ffn_ratio * dim, dim))
 
@@ -108,7 +152,11 @@ class WindowAttentionLayer(nn.Module):
             mk, mv = self.memory_kv(partition.gather(memory)).split(d, dim=1)
             sources.append((mk + partition.position, mv, memory_valid & valid))
         att = set_attention(q, sources, partition.slot, partition.slot_token, partition.n_sets,
-                            partition.set_size, self.heads, self_keys=self.keys in ("self", "mix"))
+                            partition.set_size, self.heads, self_keys=self.keys in ("self", "mix"),
+                            offset=partition.offset if self.geometry is not None else None)
+        if self.geometry is not None:
+            att, moments = att.split([d, GEOMETRY * self.heads], dim=1)
+            x = x + self.geometry(moments)
         x = x + self.proj(att)  # invalid rows: finite, zeroed by the mask below
         x = x + self.mlp(self.norm2(x))
         return mask_rows(x, valid)

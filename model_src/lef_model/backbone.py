@@ -27,7 +27,8 @@ class Block(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(WindowAttentionLayer(cfg.d_model, cfg.heads, cfg.ffn_ratio)
+        self.layers = nn.ModuleList(WindowAttentionLayer(cfg.d_model, cfg.heads, cfg.ffn_ratio,
+                                                         geometry=cfg.attention_geometry)
                                     for _ in range(2))
 
     def forward(self, x: Tensor, level: Level) -> Tensor:

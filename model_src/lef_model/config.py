@@ -12,7 +12,7 @@ ATTENTIONS = ("self", "cross", "mix")
 
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
-LEGACY = {"diffusion_kernel": 0, "iou_alpha": ()}
+LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False}
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,10 @@ class ModelConfig:
     diffusion_capacity: int = 4096
     # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
     iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
+    # Every window attention layer also tells each token where the keys its heads attend to lie (their
+    # mean offset and second moments, attention.set_attention): the values carry no position, and without
+    # it the network never saw orientation (every vehicle regressed at 0 or 180 degrees).
+    attention_geometry: bool = True
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:

@@ -35,7 +35,8 @@ class FusionStage(nn.Module):
         self.join = HistoryFusion(d, cfg.time_dim)
         cross = cfg.attention != "self" and cfg.window_fusion
         self.memory = nn.Linear(d + cfg.time_dim, d) if cross else None
-        self.attention = (WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention)
+        self.attention = (WindowAttentionLayer(d, cfg.heads, cfg.ffn_ratio, keys=cfg.attention,
+                                               geometry=cfg.attention_geometry)
                           if cfg.window_fusion else None)
         if self.attention is not None:  # residual branches zero at the start: the stage starts as identity
             for layer in (self.attention.proj, self.attention.mlp[-1]):

@@ -5,16 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from lef_model.attention import set_attention
+from lef_model.attention import GEOMETRY, WindowAttentionLayer, partition, set_attention
 from lef_model.sparse import window_slots
 
 
 def _naive(q, k, v, coords, valid, window, shift, set_size, heads):
     """Windows row by row in a snake (odd window rows right to left), tokens row-major inside each; the
-    whole sequence cut into consecutive sets of set_size, and full attention inside each set."""
+    whole sequence cut into consecutive sets of set_size, and full attention inside each set. Also the
+    key moments per head: sum_j a_ij of d, d_r^2, d_r d_c, d_c^2 with d = (c_j - c_i) / window."""
     t, d = q.shape
     dh = d // heads
     out = torch.zeros(t, d)
+    moments = torch.zeros(t, GEOMETRY * heads)
     r, c = coords[:, 0] + shift, coords[:, 1] + shift
 
     def order(i):
@@ -28,7 +30,11 @@ def _naive(q, k, v, coords, valid, window, shift, set_size, heads):
             sl = slice(h * dh, (h + 1) * dh)
             att = torch.softmax(q[idx, sl] @ k[idx, sl].T / dh**0.5, dim=-1)
             out[idx, sl] = att @ v[idx, sl]
-    return out
+            diff = (coords[idx][None, :, :] - coords[idx][:, None, :]).float() / window  # (n, n, 2): j - i
+            dr, dc = diff[..., 0], diff[..., 1]
+            for m, term in enumerate((dr, dc, dr * dr, dr * dc, dc * dc)):
+                moments[idx, GEOMETRY * h + m] = (att * term).sum(dim=1)
+    return out, moments
 
 
 @pytest.mark.parametrize("shift,set_size", [(0, 100), (5, 100), (0, 7), (5, 16)])
@@ -46,12 +52,17 @@ def test_set_attention_equals_a_naive_loop_over_the_window_order(shift, set_size
     coords, valid = torch.from_numpy(coords[perm]), torch.from_numpy(valid[perm])
     q, k, v = (torch.from_numpy(rng.normal(size=(t, d)).astype(np.float32)) for _ in range(3))
     slot, slot_token, n_sets = window_slots(coords, valid, shape, 10, shift, set_size)
-    want = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
+    want, want_moments = _naive(q, k, v, coords, valid, 10, shift, set_size, heads)
     picks = slot_token.clamp(max=t - 1)
     q, k, v = (x[picks] for x in (q, k, v))  # into their slots
     for self_keys in (True, False):  # the keys are the queries' own tokens: the weight mask is redundant
         got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads, self_keys)
         assert torch.allclose(got[valid], want[valid], atol=1e-5)
+    offset = partition(coords, valid, shape, 10, shift, set_size, d).offset
+    got = set_attention(q, [(k, v, valid)], slot, slot_token, n_sets, set_size, heads, True, offset)
+    assert got.shape == (t, d + GEOMETRY * heads)
+    assert torch.allclose(got[valid, :d], want[valid], atol=1e-5)
+    assert torch.allclose(got[valid, d:], want_moments[valid], atol=1e-4)
 
 
 def test_every_valid_token_gets_its_own_slot_and_no_slot_is_padding_before_the_last_set():
@@ -81,3 +92,23 @@ def test_query_without_valid_keys_gets_zero():
     out = set_attention(q, [(q, q, torch.tensor([False, False]))], slot, slot_token, n_sets, 4, 1,
                         self_keys=False)
     assert torch.equal(out, torch.zeros(2, 4))
+
+
+def test_with_geometry_a_layer_tells_a_row_of_tokens_from_a_column_without_it_cannot():
+    """Eight tokens with the same features, along a row or along a column: the values carry no position,
+    so a layer without geometry gives every token the same output either way (the orientation of an
+    object is invisible to it); with the key moments the two arrangements differ."""
+    torch.manual_seed(0)
+    d, window = 16, 10
+    row = torch.stack([torch.full((8,), 4), torch.arange(1, 9)], dim=1)
+    column = row.flip(1)
+    valid = torch.ones(8, dtype=torch.bool)
+    x = torch.randn(1, d).expand(8, d)
+    for geometry in (False, True):
+        layer = WindowAttentionLayer(d, 2, 2, geometry=geometry)
+        if geometry:
+            torch.nn.init.normal_(layer.geometry.weight)
+        outs = [layer(x, valid, partition(cells, valid, (10, 10), window, 0, 16, d))
+                for cells in (row, column)]
+        differ = not torch.allclose(outs[0].sort(dim=0).values, outs[1].sort(dim=0).values, atol=1e-5)
+        assert differ == geometry

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from lef_model import LEF
+from lef_model.attention import WindowAttentionLayer
 from lef_model.losses import detection_loss
 from lef_model.targets import build_targets
 from lef_runtime import contract as c
@@ -15,14 +16,17 @@ from model_fixtures import frame_inputs, random_points, small_config
 
 
 def _model(cfg, seed: int = 0) -> LEF:
-    """A model whose fusion stage is not the identity it starts as (its zero-initialised residual layers
-    drawn at random, as after training), so the history changes the outputs and ties are rare."""
+    """A model whose fusion stage and attention geometry are not the identity they start as (their
+    zero-initialised layers drawn at random, as after training), so the history and the key moments change
+    the outputs and ties are rare."""
     torch.manual_seed(seed)
     model = LEF(cfg).eval()
-    if model.fusion is not None:
-        for p in model.fusion.parameters():
-            if not p.any():
-                torch.nn.init.normal_(p, std=0.1)
+    geometry = [m.geometry for m in model.modules() if isinstance(m, WindowAttentionLayer) and m.geometry]
+    zeros = [*(model.fusion.parameters() if model.fusion is not None else ()),
+             *(p for layer in geometry for p in layer.parameters())]
+    for p in zeros:
+        if not p.any():
+            torch.nn.init.normal_(p, std=0.1)
     return model
 
 
@@ -265,3 +269,24 @@ def test_an_untrained_fusion_stage_is_the_identity_so_lef_can_start_from_single_
     with torch.no_grad():
         fused, has = lef.fusion.join(x, history, hist_index, torch.tensor([0.1]))
     assert has.any() and torch.equal(fused, x)
+
+
+def test_attention_geometry_starts_at_zero_so_a_model_trained_without_it_starts_as_it_was():
+    """A model with the key moments, built on the weights of one without (and a stored config from before
+    the option, which reads as without), gives that model's outputs until it trains."""
+    from lef_model.config import ModelConfig
+
+    torch.manual_seed(0)
+    before = LEF(small_config(attention_geometry=False)).eval()
+    after = LEF(small_config()).eval()
+    assert after.cfg.attention_geometry
+    missing = after.load_state_dict(before.state_dict(), strict=False).missing_keys
+    assert missing and all(".geometry." in k for k in missing)
+    inputs = frame_inputs(after.cfg, random_points(np.random.default_rng(5), 2000))
+    with torch.no_grad():
+        a, b = before.step(inputs), after.step(inputs)
+    for name in c.OUTPUT_NAMES:
+        assert torch.allclose(a[name].float(), b[name].float(), atol=1e-6), name
+    stored = small_config().to_dict()
+    del stored["attention_geometry"]
+    assert not ModelConfig.from_dict(stored).attention_geometry

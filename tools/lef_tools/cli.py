@@ -99,6 +99,8 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="start a new run from this checkpoint's weights, matched by name; another width "
                    "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
                    "identity). A run folder that resumes ignores it")
+    p.add_argument("--lr", type=_number(float, 0.0, low_open=True), default=None,
+                   help="peak learning rate of the warm-up and cosine schedule (default 2e-3)")
     p.add_argument("--corner-weight", type=_number(float, 0.0), default=1.0,
                    help="weight of the corner loss on the decoded box (default 1; 0 leaves it out)")
     p.add_argument("--targets", default="long", choices=["long", "round"],
@@ -136,6 +138,8 @@ def _run_train(args: argparse.Namespace) -> int:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
         cfg = replace(cfg, stop_step=args.stop_step)
+    if args.lr is not None:
+        cfg = replace(cfg, lr=args.lr)
     path = train(cfg, args.output, resume=not args.no_resume, on_step=_train_bar())
     print(f"checkpoint: {path}")
     return 0
