@@ -54,6 +54,15 @@ def overlaps_grid(boxes: np.ndarray, grid: Grid) -> np.ndarray:
             & (boxes[:, 1] + half_y >= grid.y_min) & (boxes[:, 1] - half_y < grid.y_max))
 
 
+def crop_transform(centre: tuple[float, float], yaw: float) -> np.ndarray:
+    """4x4 vehicle frame -> crop frame: move `centre` to the origin, then turn by `yaw` about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.eye(4)
+    out[:2, :2] = [[c, -s], [s, c]]
+    out[:2, 3] = -(out[:2, :2] @ np.asarray(centre, dtype=np.float64))
+    return out
+
+
 class SequenceSampler:
     """Frames of one simulated sequence turned into recurrent training samples on a crop grid.
 
@@ -68,11 +77,13 @@ class SequenceSampler:
         self.keep_cut_boxes = keep_cut_boxes  # False: only the boxes whose centre the crop holds
         self.frames = simulate_sequence(seed, num_frames, sim).frames
 
-    def passes(self, indices: list[int], centre: tuple[float, float] = (0.0, 0.0)) -> list[Pass]:
-        """The passes of a sample (stacking: one pass of the stacked sweeps), in crop coordinates."""
+    def passes(self, indices: list[int], centre: tuple[float, float] = (0.0, 0.0), yaw: float = 0.0
+               ) -> list[Pass]:
+        """The passes of a sample (stacking: one pass of the stacked sweeps), in crop coordinates: every
+        frame of the sample moved by the same offset to `centre`, then turned by `yaw` (radians) about
+        it, so that the crop's vehicles point in every direction and not mostly along the ego's axis."""
         frames = self.frames
-        shift = np.eye(4)
-        shift[:2, 3] = -np.asarray(centre)  # vehicle frame -> crop frame
+        shift = crop_transform(centre, yaw)  # vehicle frame -> crop frame
         if self.cfg.fusion == "early_to_early":
             picks = indices[-self.cfg.stack_frames:]
             stacked = stack_sweeps([frames[i].points for i in picks], [frames[i].pose for i in picks],
@@ -87,7 +98,7 @@ class SequenceSampler:
     def _pass(self, points: np.ndarray, frame, prev, shift: np.ndarray) -> Pass:
         grid = self.cfg.grid
         moved = points.copy()
-        moved[:, :2] += shift[:2, 3]
+        moved[:, :2] = points[:, :2] @ shift[:2, :2].T + shift[:2, 3]
         boxes = transform_boxes(shift, frame.boxes)
         if self.keep_cut_boxes:
             inside = overlaps_grid(boxes, grid)

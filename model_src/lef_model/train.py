@@ -63,8 +63,13 @@ class TrainConfig:
     # and the heatmap is stretched along long boxes (targets.build_targets); "round": only the boxes
     # whose centre the crop holds, round heatmaps (the targets before the third fine-tune)
     targets: str = "long"
+    # each sample's crop is turned by a yaw drawn uniformly in +-rotate degrees about its centre (the
+    # simulated vehicles mostly point along the ego's axis: without it the network learnt only those)
+    rotate: float = 180.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.rotate <= 180.0:
+            raise InputError("rotate", "degrees in [0, 180]", repr(self.rotate))
         if self.targets not in TARGETS:
             raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
@@ -78,6 +83,7 @@ class TrainConfig:
         values["crop_coarse"] = tuple(values["crop_coarse"])
         values["sensors"] = tuple(values.get("sensors", ()))
         values.setdefault("targets", "round")  # a run from before TrainConfig.targets
+        values.setdefault("rotate", 0.0)  # ... and before TrainConfig.rotate
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
@@ -191,9 +197,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
                        else fixed_history(target, cfg.max_history))
             centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
                       rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
+            yaw = float(np.radians(rng.uniform(-cfg.rotate, cfg.rotate))) if cfg.rotate > 0 else 0.0
             if cfg.model.fusion == "none":  # the single-frame model ignores the history: skip its passes
                 indices = indices[-1:]
-            out, last = unroll(net, sampler.passes(indices, centre), grid, device)
+            out, last = unroll(net, sampler.passes(indices, centre, yaw), grid, device)
             targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
                                     cfg.model.center_sigma_min,

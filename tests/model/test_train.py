@@ -16,8 +16,9 @@ from lef_model.model import LEF
 from lef_model.train import TrainConfig, learning_rate, train
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
-from lef_runtime.geometry import relative_pose
+from lef_runtime.geometry import relative_pose, transform_boxes, transform_points
 from model_fixtures import small_config
+from scipy.spatial import cKDTree
 
 
 def _tiny_train_config(steps: int) -> TrainConfig:
@@ -196,3 +197,53 @@ def test_the_targets_option_is_checked_and_an_older_run_reads_as_round():
     stored = json.loads(json.dumps(__import__("dataclasses").asdict(_tiny_train_config(1))))
     del stored["targets"]
     assert TrainConfig.from_dict(stored).targets == "round"
+
+
+def test_a_turned_crop_turns_points_boxes_and_ego_motion_together():
+    """With a yaw the crop frame is the vehicle frame moved to the centre and turned about it: each box
+    keeps the points it held, its heading turns by the yaw, and prev_from_cur is conjugated the same way."""
+    from lef_model.config import ModelConfig
+    from lef_model.data import crop_grid, crop_transform
+    from lef_runtime.geometry import points_in_boxes
+
+    small = small_config()
+    crop = crop_grid(ModelConfig().grid, 25.6, 8192, 64)
+    cfg = replace(small, grid=replace(crop, history_dim=small.d_model))
+    sampler = SequenceSampler(1_000_123, 6, cfg)
+    centre, yaw = (2.0, -1.0), np.radians(70.0)
+    plain, turned = sampler.passes([2, 4], centre), sampler.passes([2, 4], centre, yaw)
+    frame = sampler.frames[4]
+    boxes = [transform_boxes(crop_transform(centre, a), frame.boxes) for a in (0.0, yaw)]
+    assert np.allclose(boxes[1][:, 6], np.angle(np.exp(1j * (boxes[0][:, 6] + yaw))), atol=1e-5)
+    for p, b in zip((plain[1], turned[1]), boxes, strict=True):  # each pass holds its turned boxes
+        assert len(p.boxes) and (np.abs(p.boxes[:, None] - b[None]).max(axis=2).min(axis=1) < 1e-3).all()
+
+    def held(p, b) -> np.ndarray:  # (G,) the pass's points inside each box
+        points, count = p.inputs[c.POINTS], p.inputs[c.NUM_POINTS]
+        pts = points[np.arange(points.shape[1])[None] < count[:, None]]
+        return points_in_boxes(pts[:, :3].astype(np.float64), b.astype(np.float64)).sum(axis=0)
+
+    whole = ((np.abs(boxes[0][:, :2]) < 12.8).all(1) & (np.abs(boxes[1][:, :2]) < 12.8).all(1)
+             & (frame.num_points > 20))
+    assert whole.sum() >= 2
+    before, after = held(plain[1], boxes[0])[whole], held(turned[1], boxes[1])[whole]
+    # the pillars' point capacity keeps other points once they are turned: about the same number
+    assert (before > 0).all() and (np.abs(after - before) <= 0.15 * before + 2).all()
+    moved = transform_points(crop_transform(centre, yaw), frame.points[:, :3].astype(np.float64))
+    points, count = turned[1].inputs[c.POINTS], turned[1].inputs[c.NUM_POINTS]
+    kept = points[np.arange(points.shape[1])[None] < count[:, None]][:, :3]
+    assert cKDTree(moved).query(kept)[0].max() < 1e-3  # every point the pass holds is a turned point
+    m = turned[1].inputs[c.PREV_FROM_CUR].astype(np.float64)
+    rel = relative_pose(sampler.frames[2].pose, sampler.frames[4].pose)
+    t = crop_transform(centre, yaw)
+    p_cur = np.array([1.5, 0.5, 0.0, 1.0])
+    assert np.allclose(m @ t @ p_cur, t @ rel @ p_cur, atol=1e-4)
+
+
+def test_the_rotate_option_is_checked_and_an_older_run_reads_as_unturned():
+    with pytest.raises(InputError, match="rotate"):
+        replace(_tiny_train_config(1), rotate=200.0)
+    stored = json.loads(json.dumps(__import__("dataclasses").asdict(_tiny_train_config(1))))
+    del stored["rotate"]
+    assert TrainConfig.from_dict(stored).rotate == 0.0
+    assert TrainConfig().rotate == 180.0

@@ -107,6 +107,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="long (default): a training crop keeps the boxes it cuts, and the heatmap is "
                    "stretched along buses and trucks; round: the targets before (centre-in-crop boxes, "
                    "round heatmaps)")
+    p.add_argument("--rotate", type=_number(float, 0.0, 180.0), default=180.0,
+                   help="turn each training crop by a yaw drawn in +-this many degrees (default 180; 0: "
+                   "no turn, the runs before it)")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--sensors", type=_sensor_names, default=(),
                    help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c "
@@ -133,7 +136,7 @@ def _run_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
                       sensors=args.sensors, init=args.init, corner_weight=args.corner_weight,
-                      targets=args.targets)
+                      targets=args.targets, rotate=args.rotate)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
