@@ -7,10 +7,13 @@ from lef_runtime import contract as c
 from lef_tools.parity import box_differences
 
 
-def _outputs(boxes: list[list[float]], scores: list[float]) -> dict[str, np.ndarray]:
-    n = len(boxes)
-    return {c.BOXES: np.array(boxes, np.float32).reshape(n, 7), c.SCORES: np.array(scores, np.float32),
-            c.LABELS: np.zeros(n, np.int32), c.BOX_VALID: np.ones(n, bool)}
+def _outputs(boxes: list[list[float]], scores: list[float], full: bool = False) -> dict[str, np.ndarray]:
+    """Graph outputs holding these boxes; unless full, one more slot is left empty (top-M not reached)."""
+    n, m = len(boxes), len(boxes) + (not full)
+    out = {c.BOXES: np.zeros((m, 7), np.float32), c.SCORES: np.zeros(m, np.float32),
+           c.LABELS: np.zeros(m, np.int32), c.BOX_VALID: np.arange(m) < n}
+    out[c.BOXES][:n], out[c.SCORES][:n] = np.array(boxes, np.float32).reshape(n, 7), scores
+    return out
 
 
 def test_the_heading_is_measured_apart_and_wrapped():
@@ -26,3 +29,17 @@ def test_a_box_on_one_side_only_reports_its_score():
     want = _outputs([[10, 5, 1, 4, 2, 1.5, 0.0], [30, 0, 1, 4, 2, 1.5, 0.0]], [0.9, 0.06])
     got = _outputs([[10, 5, 1, 4, 2, 1.5, 0.0]], [0.9])
     assert box_differences(got, want)["unmatched_box_score"] == np.float32(0.06)
+
+
+def test_a_local_maximum_tie_and_a_full_top_m_cut_are_not_counted():
+    """Two neighbours with equal scores may both be peaks on one side and one on the other; when all M
+    slots are full, the extra peak pushes the lowest box out of that side."""
+    want = _outputs([[10, 5, 1, 4, 2, 1.5, 0.0], [30, 0, 1, 4, 2, 1.5, 0.0]], [0.3, 0.07])
+    got = _outputs([[10, 5, 1, 4, 2, 1.5, 0.0], [10.33, 5, 1, 4, 2, 1.5, 0.0]], [0.3, 0.3], full=True)
+    assert box_differences(got, want)["unmatched_box_score"] == 0
+    assert box_differences(got, _outputs(want[c.BOXES][:2], want[c.SCORES][:2], full=True)
+                           )["unmatched_box_score"] == 0
+    got[c.SCORES][1] = 0.2  # no longer a tie: a box of 0.2 on one side only
+    assert box_differences(got, want)["unmatched_box_score"] == np.float32(0.2)
+    got[c.SCORES][1], got[c.BOXES][1, 0] = 0.3, 12.0  # a tie, but 2 m apart: not neighbours
+    assert box_differences(got, want)["unmatched_box_score"] == np.float32(0.3)
