@@ -219,6 +219,18 @@ def test_range_breakdown_uses_bev_distance_of_the_centre() -> None:
     assert ranges["pedestrian"]["0-30m"]["LEVEL_2"]["num_gt"] == 1
 
 
+def test_heading_breakdown_folds_the_angle_to_the_ego_axis() -> None:
+    """Cars heading 170, -100 and 40 degrees lie along, across and oblique to the ego's axis; a stray
+    prediction turned by 80 degrees is an FP across it only."""
+    cars = [car(10.0, heading=np.radians(170)), car(20.0, heading=np.radians(-100)),
+            car(30.0, heading=np.radians(40))]
+    results = evaluate([gt_frame(cars)], [pred_frame([*cars, car(60.0, heading=np.radians(80))],
+                                                     [0.9, 0.8, 0.7, 0.6])])
+    counts = {b: (m["LEVEL_2"]["num_gt"], m["LEVEL_2"]["num_tp"], m["LEVEL_2"]["num_fp"])
+              for b, m in results["breakdowns"]["heading"]["vehicle"].items()}
+    assert counts == {"along": (1, 1, 0), "oblique": (1, 1, 0), "across": (1, 1, 1)}
+
+
 def test_prediction_matched_across_a_bucket_edge_is_ignored_in_its_own_bucket() -> None:
     """A car at 29.9 m found by a box at 30.3 m is a TP in 0-30 m and neither TP nor FP in 30-50 m."""
     results = evaluate([gt_frame([car(29.9)])], [pred_frame([car(30.3)], [0.9])])
@@ -254,7 +266,7 @@ def test_breakdown_buckets_partition_the_class_totals() -> None:
         for level in LEVELS:
             total = results["classes"][name][level]
             assert 0.0 < total["ap_3d"] < 1.0 and total["aph_3d"] <= total["ap_3d"]
-            for breakdown in ("range", "speed"):
+            for breakdown in ("range", "speed", "heading"):
                 buckets = results["breakdowns"][breakdown][name].values()
                 for key in ("num_gt", "num_tp"):
                     assert sum(b[level][key] for b in buckets) == total[key]

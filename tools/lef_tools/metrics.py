@@ -21,7 +21,9 @@ SPEED_BUCKETS = ("stationary", "slow", "medium", "fast", "very_fast")
 SPEED_EDGES = (0.2, 1.0, 3.0, 10.0)  # m/s; a speed on an edge falls in the faster bucket
 RANGE_BUCKETS = ("0-30m", "30-50m", "50m+")
 RANGE_EDGES = (30.0, 50.0)  # BEV distance of the box centre from the sensor; an edge goes outward
-BREAKDOWNS = ("size", "speed", "range")
+HEADING_BUCKETS = ("along", "oblique", "across")
+HEADING_EDGES_DEG = (15.0, 75.0)  # the box's angle to the ego's x-axis, folded into [0, 90] degrees
+BREAKDOWNS = ("size", "speed", "range", "heading")
 SIZE_CLASS = 0  # the size breakdown is for vehicles only
 
 
@@ -128,7 +130,19 @@ def _bucket_slots(label: int, gt_boxes: np.ndarray, gt_speed: np.ndarray,
         names.append(("range", name))
         gt_in.append(gt_range == b)
         pred_in.append(pred_range == b)
+    gt_heading, pred_heading = heading_bucket(gt_boxes), heading_bucket(pred_boxes)
+    for b, name in enumerate(HEADING_BUCKETS):
+        names.append(("heading", name))
+        gt_in.append(gt_heading == b)
+        pred_in.append(pred_heading == b)
     return names, np.stack(gt_in), np.stack(pred_in)
+
+
+def heading_bucket(boxes: np.ndarray) -> np.ndarray:
+    """(N,) index into HEADING_BUCKETS: along the ego's axis (either way), oblique to it, or across it."""
+    angle = np.abs(wrap_angle(boxes[:, 6]))
+    folded = np.degrees(np.minimum(angle, np.pi - angle))
+    return np.digitize(folded, HEADING_EDGES_DEG)
 
 
 def _count(match: np.ndarray, kept: np.ndarray, accuracy: np.ndarray, gt_slots: np.ndarray,
@@ -214,10 +228,11 @@ def evaluate(ground_truth: list[dict], predictions: list[dict], *,
       APH weights each TP by `heading_accuracy` in the precision only, as Waymo does.
       AP is `waymo_average_precision` over the cutoffs with `recall_delta`.
     - Breakdowns, per class and level (size for vehicles only): size bucket by
-      `geometry.size_bucket`, speed bucket (`SPEED_EDGES`), range bucket (`RANGE_EDGES`). Ground truth
-      by its own box and speed; a match counts as a TP in its ground truth's bucket; an unmatched
-      prediction is an FP in its own box's size and range bucket and, having no speed, in every speed
-      bucket.
+      `geometry.size_bucket`, speed bucket (`SPEED_EDGES`), range bucket (`RANGE_EDGES`), heading
+      bucket (`HEADING_EDGES_DEG`: the box's angle to the ego's x-axis, either way along it). Ground
+      truth by its own box and speed; a match counts as a TP in its ground truth's bucket; an unmatched
+      prediction is an FP in its own box's size, range and heading bucket and, having no speed, in every
+      speed bucket.
     Departures from the Waymo code: matching is done once per cutoff on all ground truth (Waymo
     re-matches within size and range shards); a prediction matched to a LEVEL_2-only object is
     ignored at LEVEL_1 (Waymo's measurement counts it as a TP at every level); there is no minimum
@@ -225,7 +240,7 @@ def evaluate(ground_truth: list[dict], predictions: list[dict], *,
 
     Returns, JSON-ready (None where a slot has no ground truth):
       {"classes": {class: {level: metrics}},
-       "breakdowns": {"size" | "speed" | "range": {class: {bucket: {level: metrics}}}},
+       "breakdowns": {"size" | "speed" | "range" | "heading": {class: {bucket: {level: metrics}}}},
        "config": {"iou_thresholds": {class: t}, "recall_delta": d, "num_frames": n,
                   "max_score_cutoffs": m, "num_score_cutoffs": {class: K}}}
     with metrics = {"ap_3d", "aph_3d", "ap_bev": float | None, "num_gt": int, and at the lowest cutoff

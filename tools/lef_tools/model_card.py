@@ -1,5 +1,6 @@
 """`lef card`: the model card's Markdown tables from two `lef eval -o` files (LEF and the single-frame
-baseline): by class, then by size, speed and range."""
+baseline): by class, then by size, speed, range and heading (a breakdown missing from either file, as in
+an evaluation from before it existed, is left out)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import json
 from pathlib import Path
 
 from lef_runtime.errors import InputError
+
+from .metrics import BREAKDOWNS
 
 
 def cell(lef: dict, base: dict, key: str) -> str:
@@ -40,7 +43,9 @@ def card_tables(lef_path: str | Path, base_path: str | Path) -> str:
                              type(error).__name__) from None
     lef, base = results
     parts = [table("By class", [(n, lef["classes"][n], base["classes"][n]) for n in lef["classes"]])]
-    for kind in ("size", "speed", "range"):
+    for kind in BREAKDOWNS:
+        if kind not in lef["breakdowns"] or kind not in base["breakdowns"]:
+            continue
         rows = []
         for cls, buckets in lef["breakdowns"][kind].items():
             for bucket, levels in buckets.items():
