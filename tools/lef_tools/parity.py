@@ -23,7 +23,7 @@ def box_differences(got: Mapping[str, np.ndarray], want: Mapping[str, np.ndarray
     decisions, which near-equal values may take either way:
     - the other side's top-M cut: its M boxes are all valid and this box scores at most its lowest;
     - a local-maximum tie: the same side has a box of the same label within TIE_DISTANCE_M whose score
-      is equal to TIE_SCORE (two neighbouring tokens; the other library found one a hair higher).
+      is equal to within TIE_SCORE (two neighbouring tokens; the other library found one a hair higher).
     A box at the validity threshold is on one side only too; that one stays counted, and the bound
     (0.051) admits it. The heading is atan2 of two regressed values; for a round object both are near
     zero and the heading is ill-conditioned, so it gets its own bound.
