@@ -66,10 +66,14 @@ class TrainConfig:
     # each sample's crop is turned by a yaw drawn uniformly in +-rotate degrees about its centre (the
     # simulated vehicles mostly point along the ego's axis: without it the network learnt only those)
     rotate: float = 180.0
+    # the share of crops turned; the rest keep the ego's axis, where most vehicles point (1: all turned)
+    rotate_share: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.rotate <= 180.0:
             raise InputError("rotate", "degrees in [0, 180]", repr(self.rotate))
+        if not 0.0 <= self.rotate_share <= 1.0:
+            raise InputError("rotate_share", "a share in [0, 1]", repr(self.rotate_share))
         if self.targets not in TARGETS:
             raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
@@ -84,6 +88,7 @@ class TrainConfig:
         values["sensors"] = tuple(values.get("sensors", ()))
         values.setdefault("targets", "round")  # a run from before TrainConfig.targets
         values.setdefault("rotate", 0.0)  # ... and before TrainConfig.rotate
+        values.setdefault("rotate_share", 1.0)  # ... and before TrainConfig.rotate_share
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
@@ -105,6 +110,16 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
         return cfg.lr * (step + 1) / cfg.warmup
     progress = min((step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1), 1.0)
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def crop_yaw(cfg: TrainConfig, rng: np.random.Generator) -> float:
+    """A sample's crop turn (radians): uniform in +-rotate degrees for a `rotate_share` of the samples,
+    else 0. The share's draw comes after the yaw's, so a sample turned at share 1 turns the same way
+    at any share that turns it."""
+    yaw = float(np.radians(rng.uniform(-cfg.rotate, cfg.rotate))) if cfg.rotate > 0 else 0.0
+    if cfg.rotate_share < 1.0 and rng.random() >= cfg.rotate_share:
+        yaw = 0.0
+    return yaw
 
 
 def unroll(model: LEF, passes, grid, device: torch.device | str = "cpu") -> tuple[dict, object]:
@@ -197,7 +212,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
                        else fixed_history(target, cfg.max_history))
             centre = (rng.uniform(full.x_min + cfg.crop, full.x_max - cfg.crop),
                       rng.uniform(full.y_min + cfg.crop, full.y_max - cfg.crop))
-            yaw = float(np.radians(rng.uniform(-cfg.rotate, cfg.rotate))) if cfg.rotate > 0 else 0.0
+            yaw = crop_yaw(cfg, rng)
             if cfg.model.fusion == "none":  # the single-frame model ignores the history: skip its passes
                 indices = indices[-1:]
             out, last = unroll(net, sampler.passes(indices, centre, yaw), grid, device)

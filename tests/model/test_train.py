@@ -13,7 +13,7 @@ import torch
 from lef_model.checkpoint import load_checkpoint, save_checkpoint
 from lef_model.data import SequenceSampler, frame_drop
 from lef_model.model import LEF
-from lef_model.train import TrainConfig, learning_rate, train
+from lef_model.train import TrainConfig, crop_yaw, learning_rate, train
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import relative_pose, transform_boxes, transform_points
@@ -247,3 +247,20 @@ def test_the_rotate_option_is_checked_and_an_older_run_reads_as_unturned():
     del stored["rotate"]
     assert TrainConfig.from_dict(stored).rotate == 0.0
     assert TrainConfig().rotate == 180.0
+
+
+def test_rotate_share_turns_that_share_of_the_crops_the_same_way_as_all_turned():
+    with pytest.raises(InputError, match="rotate_share"):
+        TrainConfig(rotate_share=1.5)
+    def yaws(share: float) -> np.ndarray:
+        cfg = TrainConfig(rotate=180.0, rotate_share=share)
+        return np.array([crop_yaw(cfg, np.random.default_rng([0, k])) for k in range(400)])
+    every, half, none = yaws(1.0), yaws(0.5), yaws(0.0)
+    assert (every != 0).all() and (none == 0).all()
+    turned = half != 0
+    assert 0.4 < turned.mean() < 0.6
+    assert np.array_equal(half[turned], every[turned])
+    assert np.abs(every).max() <= np.pi and np.abs(every).max() > 3.0
+    stored = json.loads(json.dumps(__import__("dataclasses").asdict(_tiny_train_config(1))))
+    del stored["rotate_share"]
+    assert TrainConfig.from_dict(stored).rotate_share == 1.0

@@ -110,6 +110,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rotate", type=_number(float, 0.0, 180.0), default=180.0,
                    help="turn each training crop by a yaw drawn in +-this many degrees (default 180; 0: "
                    "no turn, the runs before it)")
+    p.add_argument("--rotate-share", type=_number(float, 0.0, 1.0), default=1.0,
+                   help="the share of training crops turned (default 1); the others keep the ego's axis, "
+                   "along which most vehicles point")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--sensors", type=_sensor_names, default=(),
                    help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c "
@@ -136,7 +139,8 @@ def _run_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
                       sensors=args.sensors, init=args.init, corner_weight=args.corner_weight,
-                      targets=args.targets, rotate=args.rotate)
+                      targets=args.targets, rotate=args.rotate,
+                      rotate_share=args.rotate_share)
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     if args.stop_step is not None:
