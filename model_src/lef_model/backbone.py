@@ -8,7 +8,9 @@ from torch import Tensor, nn
 
 from .attention import WindowAttentionLayer, partition
 from .config import ModelConfig
-from .sparse import cell_ids, downsample_cells, index_map, lookup, mask_rows, take_rows
+from .sparse import cell_ids, downsample_cells, index_map, lookup, mask_rows, take, take_rows
+
+LOCAL_CONV_LEVEL = 2  # LocalConv runs on the stride-4 tokens (1.28 m cells: a 5 x 5 kernel spans 6.4 m)
 
 
 class Level:
@@ -71,6 +73,32 @@ class Upsample(nn.Module):
         return mask_rows(fine_x + self.proj[1:](pre), fine.valid)
 
 
+class LocalConv(nn.Module):
+    """A dense depthwise k x k convolution over one stride's tokens, residual: the tokens are scattered
+    into their BEV grid, convolved channel by channel, and read back at their cells, then a pointwise
+    layer (zero at first, so a model trained without the block starts as it was).
+
+    Window attention sees its keys' features but only their mean position and spread (set_attention's
+    moments), and a set holds a window's tokens in row order; a convolution's taps are fixed offsets, so
+    every token sees the shape of the outline around it (its orientation and extent)."""
+
+    def __init__(self, dim: int, kernel: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(dim)
+        self.conv = nn.Conv2d(dim, dim, kernel, padding=kernel // 2, groups=dim)
+        self.proj = nn.Linear(dim, dim)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, x: Tensor, level: Level) -> Tensor:
+        (h, w), d = level.shape, x.shape[1]
+        ids = cell_ids(level.coords, level.valid, w, h * w)  # invalid tokens: the trash cell h * w
+        dense = x.new_zeros(h * w + 1, d).index_copy(0, ids, self.norm(x))[: h * w]
+        conv = self.conv(dense.T.reshape(1, d, h, w)).reshape(d, h * w).T  # (h * w, d)
+        y = take(torch.cat([conv, conv.new_zeros(1, d)]), ids)  # the trash cell reads zeros
+        return mask_rows(x + self.proj(nn.functional.gelu(y)), level.valid)
+
+
 class Backbone(nn.Module):
     """Stride-1 tokens (T, d) -> late-stage stride-1 tokens (T, d) through every stride and back."""
 
@@ -80,6 +108,7 @@ class Backbone(nn.Module):
         self.stages = nn.ModuleList(nn.ModuleList(Block(cfg) for _ in range(n)) for n in cfg.stage_blocks)
         self.down = nn.ModuleList(Downsample(cfg.d_model) for _ in cfg.coarse_capacity)
         self.up = nn.ModuleList(Upsample(cfg.d_model) for _ in cfg.coarse_capacity)
+        self.local = LocalConv(cfg.d_model, cfg.local_conv) if cfg.local_conv else None
 
     def levels(self, coords: Tensor, valid: Tensor) -> list[Level]:
         """The token sets at every stride, coarser ones derived from the finer ones."""
@@ -98,6 +127,8 @@ class Backbone(nn.Module):
                 x = self.down[i - 1](x, levels[i - 1], levels[i])
             for block in blocks:
                 x = block(x, levels[i])
+            if self.local is not None and i == LOCAL_CONV_LEVEL:
+                x = self.local(x, levels[i])
             outs.append(x)
         x = outs[-1]
         for i in range(len(outs) - 2, -1, -1):

@@ -12,7 +12,7 @@ ATTENTIONS = ("self", "cross", "mix")
 
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
-LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False}
+LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0}
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,9 @@ class ModelConfig:
     # mean offset and second moments, attention.set_attention): the values carry no position, and without
     # it the network never saw orientation (every vehicle regressed at 0 or 180 degrees).
     attention_geometry: bool = True
+    # A dense depthwise k x k convolution over the stride-4 tokens after their attention blocks
+    # (backbone.LocalConv; 0 = off): fixed spatial taps, so each token sees the outline's shape around it.
+    local_conv: int = 0
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
@@ -61,6 +64,9 @@ class ModelConfig:
             raise ValueError("coarse_capacity needs one entry per stride after the first")
         if self.diffusion_kernel and self.diffusion_kernel % 2 == 0:
             raise ValueError(f"diffusion_kernel must be odd (or 0 = off), got {self.diffusion_kernel}")
+        if self.local_conv and (self.local_conv % 2 == 0 or len(self.stage_blocks) < 3):
+            raise ValueError(f"local_conv must be odd (or 0 = off) and needs a stride-4 stage, got "
+                             f"{self.local_conv} with {len(self.stage_blocks)} strides")
         if self.iou_alpha and len(self.iou_alpha) != len(self.grid.class_names):
             raise ValueError(f"iou_alpha needs one value per class {self.grid.class_names}, "
                              f"got {self.iou_alpha}")

@@ -100,3 +100,20 @@ def test_lef_annotate_writes_the_eval_summary_and_the_file_still_loads(small_onn
     want = json.loads(results.read_text())["results"]["classes"]["vehicle"]["LEVEL_1"]["ap_3d"]
     assert training["metrics_sim"]["vehicle"]["LEVEL_1"]["ap_3d"] == pytest.approx(want, abs=1e-4)
     assert OnnxBackend(model).metadata.grid.max_pillars > 0
+
+
+def test_a_model_with_the_local_conv_exports_and_matches_torch(tmp_path):
+    """The stride-4 depthwise convolution (scatter to the grid, Conv, gather) exports into the one graph,
+    and onnxruntime matches torch on it (export's parity gate raises otherwise)."""
+    torch = pytest.importorskip("torch")
+    from lef_export import export_model
+    from lef_model import LEF
+    from model_fixtures import small_config
+
+    torch.manual_seed(0)
+    model = LEF(small_config(local_conv=5)).eval()
+    torch.nn.init.normal_(model.backbone.local.proj.weight, std=0.1)  # not the identity it starts as
+    path = tmp_path / "local_conv.onnx"
+    export_model(model, path, parity_count=2)
+    onnx.checker.check_model(onnx.load(str(path)), full_check=True)
+    assert OnnxBackend(path).metadata.grid == model.cfg.grid

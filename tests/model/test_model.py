@@ -290,3 +290,49 @@ def test_attention_geometry_starts_at_zero_so_a_model_trained_without_it_starts_
     stored = small_config().to_dict()
     del stored["attention_geometry"]
     assert not ModelConfig.from_dict(stored).attention_geometry
+
+
+def test_local_conv_starts_as_the_identity_and_an_old_config_reads_as_without_it():
+    """The stride-4 depthwise convolution's pointwise layer starts at zero: a model with it, on the weights
+    of one without, gives that model's outputs; a stored config from before the option reads as 0 (off)."""
+    from lef_model.config import ModelConfig
+
+    torch.manual_seed(0)
+    before = LEF(small_config()).eval()
+    after = LEF(small_config(local_conv=5)).eval()
+    missing = after.load_state_dict(before.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("backbone.local.") for k in missing)
+    inputs = frame_inputs(after.cfg, random_points(np.random.default_rng(6), 2000))
+    with torch.no_grad():
+        a, b = before.step(inputs), after.step(inputs)
+    for name in c.OUTPUT_NAMES:
+        assert torch.equal(a[name], b[name]), name
+    stored = small_config(local_conv=5).to_dict()
+    del stored["local_conv"]
+    assert ModelConfig.from_dict(stored).local_conv == 0
+    with pytest.raises(ValueError, match="odd"):
+        small_config(local_conv=4)
+
+
+def test_local_conv_reads_the_neighbours_within_its_kernel_and_no_farther():
+    """A token's output changes when a token within k // 2 cells of it moves, and not when one beyond
+    that moves; the absent cells count as zero features."""
+    from lef_model.backbone import Level, LocalConv
+
+    torch.manual_seed(1)
+    cfg = small_config(local_conv=3)
+    conv = LocalConv(16, 3).eval()
+    torch.nn.init.normal_(conv.proj.weight, std=0.3)
+    x = torch.randn(4, 16)
+
+    def out(coords):
+        level = Level(torch.tensor(coords), torch.tensor([True, True, True, False]), (8, 8), cfg)
+        with torch.no_grad():
+            return conv(x, level)
+
+    base = out([[3, 3], [3, 4], [7, 7], [0, 0]])
+    far_moved = out([[3, 3], [3, 4], [7, 6], [0, 0]])  # the third token stays beyond reach of the first
+    near_moved = out([[3, 3], [4, 4], [7, 7], [0, 0]])  # the second token moves, still within reach
+    assert torch.equal(base[0], far_moved[0])
+    assert not torch.allclose(base[0], near_moved[0])
+    assert torch.equal(base[3], torch.zeros(16))  # the invalid token stays zero

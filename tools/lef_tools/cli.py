@@ -85,6 +85,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "(point stacking), late_to_late")
     p.add_argument("--attention", default="self", choices=["self", "cross", "mix"],
                    help="the fusion's window attention keys: self, cross (history) or mix (default self)")
+    p.add_argument("--local-conv", type=_odd_kernel, default=0, metavar="K",
+                   help="a dense depthwise K x K convolution over the stride-4 tokens (odd K; default 0: "
+                   "none); with --init it starts as the identity")
     p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
     p.add_argument("--stop-step", type=COUNT, default=None,
                    help="stop with a checkpoint after this step; the learning-rate schedule stays that of "
@@ -119,6 +122,17 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: the simulator's own 64-beam sensor)")
 
 
+def _odd_kernel(text: str) -> int:
+    """An argparse type: 0 or an odd kernel size."""
+    try:
+        k = int(text)
+    except ValueError:
+        k = -1
+    if k < 0 or (k and k % 2 == 0):
+        raise argparse.ArgumentTypeError(f"expected 0 or an odd kernel size such as 5, got {text!r}")
+    return k
+
+
 def _sensor_names(text: str) -> tuple[str, ...]:
     """An argparse type: comma-separated sensor preset names."""
     names = tuple(n.strip() for n in text.split(",") if n.strip())
@@ -136,7 +150,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.config import variant_config
     from lef_model.train import TrainConfig, train
 
-    cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention), seed=args.seed,
+    cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
+                                                 local_conv=args.local_conv), seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
                       sensors=args.sensors, init=args.init, corner_weight=args.corner_weight,
                       targets=args.targets, rotate=args.rotate,
