@@ -479,7 +479,16 @@ def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alphas", type=_alphas, default=(),
                    help="also sweep the IoU-aware score's alpha over these values, e.g. 0,0.25,0.5,0.75,1, "
                    "without and with NMS (choose the shipped alpha on seeds apart from the model card's)")
+    p.add_argument("--turns", type=_degrees, default=(),
+                   help="run the turn test instead, at these yaws in degrees, e.g. 0,20,45: each frame "
+                   "turned about the sensor, does the network turn its vehicle boxes with it?")
     _add_output(p, "also write the JSON report to this file")
+
+
+def _degrees(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated yaws in [-180, 180] degrees."""
+    parse = _number(float, -180.0, 180.0)
+    return tuple(parse(v) for v in text.split(",") if v.strip())
 
 
 def _alphas(text: str) -> tuple[float, ...]:
@@ -496,6 +505,17 @@ def _run_diagnose(args: argparse.Namespace) -> int:
     from .evaluation import parse_seeds, write_json
 
     path = args.checkpoint or str(SHIPPED)
+    if args.turns:
+        import torch
+        from lef_model.turn_test import format_turns, turn_test
+
+        torch.set_num_threads(args.threads)
+        rows = turn_test(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.turns, bars)
+        if args.output:
+            write_json(args.output, {"checkpoint": path, "seeds": args.seeds, "frames": args.frames,
+                                     "turns": rows})
+        print(format_turns(rows))
+        return 0
     report = diagnose(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.threads,
                       progress=bars, alphas=args.alphas)
     report["settings"]["checkpoint"] = path
