@@ -12,7 +12,9 @@ ATTENTIONS = ("self", "cross", "mix")
 
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
-LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0}
+LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
+          "heading": "sincos"}
+HEADINGS = ("axis", "sincos")
 
 
 @dataclass(frozen=True)
@@ -50,12 +52,20 @@ class ModelConfig:
     # A dense depthwise k x k convolution over the stride-4 tokens after their attention blocks
     # (backbone.LocalConv; 0 = off): fixed spatial taps, so each token sees the outline's shape around it.
     local_conv: int = 0
+    # How the box head regresses the heading θ. "axis": sin 2θ, cos 2θ (the box's axis, the same for θ and
+    # θ + 180°) and a direction logit (which end of the axis is the front). "sincos": sin θ, cos θ, the
+    # first models' encoding; where the front cannot be told from the back, the smooth-L1 optimum of a
+    # target that is (sin θ, cos θ) half the time and its negation the other half is any point of a box
+    # about the origin, so the loss no longer fixes the axis and oblique boxes fall onto the grid's axes.
+    heading: str = "axis"
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
         if self.attention not in ATTENTIONS:
             raise ValueError(f"attention must be one of {ATTENTIONS}, got {self.attention!r}")
+        if self.heading not in HEADINGS:
+            raise ValueError(f"heading must be one of {HEADINGS}, got {self.heading!r}")
         if self.d_model % self.heads or self.d_model % 4:
             raise ValueError(f"d_model {self.d_model} must divide by heads {self.heads} and by 4")
         if self.grid.history_dim != self.d_model:

@@ -111,7 +111,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
             out = recorder.dense
             boxes, labels = torch.from_numpy(gt["boxes"]).float(), torch.from_numpy(gt["labels"]).long()
             targets = build_targets(g, out["token_coords"], out["token_valid"], boxes, labels,
-                                    model.cfg.center_sigma_min)
+                                    model.cfg.center_sigma_min, heading=model.cfg.heading)
             heat, reg = out["heat_logits"], out["regression"]
             target_heat = _logit(targets.heatmap)
             shipped = select_boxes(model, out, heat, reg, rescore=True)

@@ -10,7 +10,9 @@ from torch import Tensor, nn
 
 from .sparse import lookup, mask_rows, take_rows
 
-REG_DIM = 8  # dx, dy (cells), z (m), log l, log w, log h, sin, cos
+REG_DIM = 8  # dx, dy (cells), z (m), log l, log w, log h, then the heading: sin, cos of θ, or of 2θ
+AXIS_REG_DIM = REG_DIM + 1  # heading "axis": sin 2θ, cos 2θ and a direction logit (> 0: θ within 90° of
+# the axis angle atan2(sin 2θ, cos 2θ) / 2, which lies in (-90°, 90°])
 
 
 def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:
@@ -20,32 +22,60 @@ def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:
 
 
 class Heads(nn.Module):
-    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8) and,
-    with `iou`, the logit of the 3D IoU of the token's own decoded box with its object (T,)."""
+    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8, or 9
+    with `axis`: the direction logit last) and, with `iou`, the logit of the 3D IoU of the token's own
+    decoded box with its object (T,)."""
 
-    def __init__(self, dim: int, classes: int, iou: bool = False) -> None:
+    def __init__(self, dim: int, classes: int, iou: bool = False, axis: bool = False) -> None:
         super().__init__()
         self.seg = mlp_head(dim, 1, bias=-2.0)
         self.heatmap = mlp_head(dim, classes, bias=-2.2)  # CenterNet's prior of ~0.1
         self.regression = mlp_head(dim, REG_DIM)
+        # its own head: a checkpoint of the "sincos" model initialises every other weight (`lef train --init`)
+        self.direction = mlp_head(dim, 1) if axis else None
         self.iou = mlp_head(dim, 1) if iou else None
+
+    def regress(self, x: Tensor) -> Tensor:
+        """The box regression of tokens (n, d): (n, 8), or (n, 9) with the direction logit."""
+        if self.direction is None:
+            return self.regression(x)
+        return torch.cat([self.regression(x), self.direction(x)], dim=1)
 
     def forward(self, x: Tensor, regression: bool = True
                 ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
         """regression=False leaves the box regression and the IoU out (None): the graph runs them on the
         top-M only."""
-        reg = self.regression(x) if regression else None
+        reg = self.regress(x) if regression else None
         iou = self.iou(x)[:, 0] if regression and self.iou is not None else None
         return self.seg(x)[:, 0], self.heatmap(x), reg, iou
 
 
+def encode_heading(theta: Tensor, axis: bool) -> Tensor:
+    """Headings (n,) -> the regression's heading columns: sin, cos (n, 2), or with `axis` sin 2θ, cos 2θ
+    and the direction as +-1 (n, 3), +1 where θ lies within 90° of the axis angle (a logit's sign)."""
+    if not axis:
+        return torch.stack([torch.sin(theta), torch.cos(theta)], dim=1)
+    s2, c2 = torch.sin(2 * theta), torch.cos(2 * theta)
+    front = torch.cos(theta - torch.atan2(s2, c2) / 2) > 0
+    return torch.stack([s2, c2, 2.0 * front.to(theta.dtype) - 1.0], dim=1)
+
+
+def decode_heading(reg: Tensor) -> Tensor:
+    """The heading (n,) of a regression (n, 8) or (n, 9), in (-180°, 180°]."""
+    if reg.shape[1] == REG_DIM:
+        return torch.atan2(reg[:, 6], reg[:, 7])
+    axis = torch.atan2(reg[:, 6], reg[:, 7]) / 2  # (-90°, 90°]
+    back = (reg[:, 8] <= 0).to(reg.dtype)
+    return axis + torch.pi * back * (1.0 - 2.0 * (axis > 0).to(reg.dtype))  # turned by 180° towards 0
+
+
 def decode_boxes(grid: Grid, coords: Tensor, reg: Tensor) -> Tensor:
-    """Regression (T, 8) at token cells (T, 2) -> boxes (T, 7) [x, y, z, l, w, h, heading]."""
+    """Regression (T, 8 or 9) at token cells (T, 2) -> boxes (T, 7) [x, y, z, l, w, h, heading]."""
     v = grid.voxel_size
     x = grid.x_min + (coords[:, 1].to(reg.dtype) + 0.5 + reg[:, 0]) * v
     y = grid.y_min + (coords[:, 0].to(reg.dtype) + 0.5 + reg[:, 1]) * v
     size = torch.exp(reg[:, 3:6].clamp(-5.0, 4.0))
-    heading = torch.atan2(reg[:, 6], reg[:, 7])
+    heading = decode_heading(reg)
     return torch.stack([x, y, reg[:, 2], size[:, 0], size[:, 1], size[:, 2], heading], dim=1)
 
 

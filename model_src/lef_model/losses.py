@@ -8,7 +8,7 @@ import torch.nn.functional as F
 from lef_runtime.contract import Grid
 from torch import Tensor
 
-from .heads import decode_boxes
+from .heads import REG_DIM, decode_boxes
 from .targets import Targets, iou_targets
 
 
@@ -35,8 +35,13 @@ def center_focal_loss(logits: Tensor, target: Tensor, mask: Tensor, alpha: float
 
 
 def box_loss(regression: Tensor, target: Tensor, weight: Tensor) -> Tensor:
-    """SmoothL1 on offsets, z, log sizes and sin/cos heading, weighted per token."""
-    loss = F.smooth_l1_loss(regression, target, reduction="none", beta=1.0 / 9).sum(dim=1)
+    """SmoothL1 on offsets, z, log sizes and the heading's sin/cos (of θ, or of 2θ), weighted per token;
+    with the "axis" heading, plus the direction logit's binary cross-entropy against the target's sign."""
+    loss = F.smooth_l1_loss(regression[:, :REG_DIM], target[:, :REG_DIM], reduction="none",
+                            beta=1.0 / 9).sum(dim=1)
+    if regression.shape[1] > REG_DIM:
+        loss = loss + F.binary_cross_entropy_with_logits(regression[:, REG_DIM], (target[:, REG_DIM] > 0).to(
+            regression.dtype), reduction="none")
     return (loss * weight).sum() / torch.clamp(weight.sum(), min=1.0)
 
 
@@ -62,14 +67,26 @@ def corner_loss(grid: Grid, coords: Tensor, regression: Tensor, targets: Targets
         return regression.sum() * 0.0
     reg, weight = regression[rows], targets.regression_weight[rows]
     decoded = decode_boxes(grid, coords[rows], reg)
-    norm = torch.sqrt(reg[:, 6] ** 2 + reg[:, 7] ** 2 + 1e-6)  # the heading's cos, sin without atan2
-    pred = box_corners(decoded[:, :2], decoded[:, 2], decoded[:, 3:6], reg[:, 7] / norm, reg[:, 6] / norm)
+    cos, sin = _heading_vector(reg)
+    pred = box_corners(decoded[:, :2], decoded[:, 2], decoded[:, 3:6], cos, sin)
     box = targets.boxes[targets.assigned[rows]]
     cos, sin = torch.cos(box[:, 6]), torch.sin(box[:, 6])
     errors = [F.smooth_l1_loss(pred, box_corners(box[:, :2], box[:, 2], box[:, 3:6], c, s), reduction="none",
                                beta=0.1).sum(-1).mean(-1) for c, s in ((cos, sin), (-cos, -sin))]
     loss = torch.minimum(*errors)
     return (loss * weight).sum() / torch.clamp(weight.sum(), min=1.0)
+
+
+def _heading_vector(reg: Tensor) -> tuple[Tensor, Tensor]:
+    """The regressed heading's cos, sin (n,) without atan2 (whose gradient is unbounded near 0). For the
+    "axis" encoding, the axis' (cos a, sin a) up to sign, by the half angle: (1 + cos 2a, sin 2a) is
+    2 cos a (cos a, sin a); the corner loss takes the nearer of a box and its turn, so the sign is free."""
+    norm = torch.sqrt(reg[:, 6] ** 2 + reg[:, 7] ** 2 + 1e-6)
+    c, s = reg[:, 7] / norm, reg[:, 6] / norm
+    if reg.shape[1] == REG_DIM:
+        return c, s
+    half = torch.sqrt((1.0 + c) ** 2 + s**2 + 1e-6)
+    return (1.0 + c) / half, s / half
 
 
 def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:

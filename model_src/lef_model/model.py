@@ -68,7 +68,7 @@ class LEF(nn.Module):
         self.fusion = FusionStage(cfg) if cfg.fusion in ("late_to_early", "late_to_late") else None
         self.backbone = Backbone(cfg)
         self.diffusion = Diffusion(cfg) if cfg.diffusion_kernel else None
-        self.heads = Heads(d, len(cfg.grid.class_names), iou=bool(cfg.iou_alpha))
+        self.heads = Heads(d, len(cfg.grid.class_names), iou=bool(cfg.iou_alpha), axis=cfg.heading == "axis")
 
     def forward(self, inputs: dict[str, Tensor], dense: bool = True) -> dict[str, Tensor]:
         """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval).
@@ -114,7 +114,7 @@ class LEF(nn.Module):
             index = index_map(cell_ids(coords, valid, g.cols, n_cells), n_cells)
 
         seg, heat, reg, iou = self.heads(x, regression=dense)
-        regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regression(x[tokens]))
+        regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regress(x[tokens]))
         rescore = None
         if self.heads.iou is not None:
             rescore = ((lambda tokens: iou[tokens]) if dense

@@ -10,7 +10,7 @@ from lef_runtime.contract import Grid
 from lef_runtime.iou import iou_3d
 from torch import Tensor
 
-from .heads import decode_boxes
+from .heads import decode_boxes, encode_heading
 
 INSIDE_WEIGHT = 2.0  # regression weight shared by the tokens inside one box
 
@@ -19,7 +19,7 @@ INSIDE_WEIGHT = 2.0  # regression weight shared by the tokens inside one box
 class Targets:
     foreground: Tensor  # (T,) float: token centre inside a ground-truth box (BEV)
     heatmap: Tensor  # (T, C) Gaussian of the distance to the nearest centre of each class; 1 at the peak
-    regression: Tensor  # (T, 8) dx, dy (cells), z, log l, log w, log h, sin, cos of the assigned box
+    regression: Tensor  # (T, 8 or 9) dx, dy (cells), z, log l, log w, log h, heading (`encode_heading`)
     regression_weight: Tensor  # (T,) > 0 where the regression is supervised
     boxes: Tensor  # (G, 7) the ground truth
     assigned: Tensor  # (T,) int64: the box each token regresses (meaningful where regression_weight > 0)
@@ -38,7 +38,7 @@ def token_centres(grid: Grid, coords: Tensor) -> Tensor:
 
 @torch.no_grad()
 def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labels: Tensor,
-                  sigma_min: float, length_sigma_divisor: float = 0.0) -> Targets:
+                  sigma_min: float, length_sigma_divisor: float = 0.0, heading: str = "axis") -> Targets:
     """CenterPoint-style targets for one frame.
 
     boxes (G, 7) and labels (G,) in the current vehicle frame. Each box's heatmap is a Gaussian with
@@ -54,13 +54,15 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
     weighted by that value. Every token inside a box also regresses it (the box with the largest Gaussian
     value among those containing it), so a peak that lands on a car's visible side, far from the centre,
     has learnt where the centre is; these tokens share a weight of `INSIDE_WEIGHT` per box (at most 1
-    each), so large boxes do not outweigh small ones.
+    each), so large boxes do not outweigh small ones. The heading is encoded as the model's `heading`
+    config says (ModelConfig.heading: "axis" or "sincos").
     """
     t = coords.shape[0]
     classes = len(grid.class_names)
     xy = token_centres(grid, coords)  # (T, 2)
     heat = torch.zeros(t, classes)
-    reg = torch.zeros(t, 8)
+    axis = heading == "axis"
+    reg = torch.zeros(t, 9 if axis else 8)
     weight = torch.zeros(t)
     fg = torch.zeros(t)
     if boxes.shape[0] == 0:
@@ -92,9 +94,9 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
     inside_weight = per_box[best] * in_box.to(torch.float32)
     box = boxes[best]  # (T, 7)
     v = grid.voxel_size
-    reg = torch.stack([(box[:, 0] - xy[:, 0]) / v, (box[:, 1] - xy[:, 1]) / v, box[:, 2],
-                       torch.log(box[:, 3]), torch.log(box[:, 4]), torch.log(box[:, 5]),
-                       torch.sin(box[:, 6]), torch.cos(box[:, 6])], dim=1)
+    reg = torch.cat([torch.stack([(box[:, 0] - xy[:, 0]) / v, (box[:, 1] - xy[:, 1]) / v, box[:, 2],
+                                  torch.log(box[:, 3]), torch.log(box[:, 4]), torch.log(box[:, 5])], dim=1),
+                     encode_heading(box[:, 6], axis)], dim=1)
     value = gauss.gather(1, best[:, None])[:, 0]  # the assigned box's Gaussian value
     centre_weight = torch.where(value >= 0.5, value, torch.zeros_like(value))
     weight = torch.maximum(centre_weight, inside_weight)

@@ -219,7 +219,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
                                     torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
                                     cfg.model.center_sigma_min,
-                                    LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0).to(device)
+                                    LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0,
+                                    cfg.model.heading).to(device)
             losses = detection_loss(out, targets, grid, corner_weight=cfg.corner_weight)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():

@@ -336,3 +336,24 @@ def test_local_conv_reads_the_neighbours_within_its_kernel_and_no_farther():
     assert torch.equal(base[0], far_moved[0])
     assert not torch.allclose(base[0], near_moved[0])
     assert torch.equal(base[3], torch.zeros(16))  # the invalid token stays zero
+
+
+def test_an_old_config_reads_as_the_sincos_heading_and_the_axis_head_adds_only_the_direction_logit():
+    """A stored config from before the heading option reads as "sincos" (8 regression outputs, the first
+    models'); the axis head regresses 9 columns, and a sincos model's weights load into it all but the
+    separate direction layer."""
+    from lef_model.config import ModelConfig
+
+    stored = small_config().to_dict()
+    del stored["heading"]
+    old = ModelConfig.from_dict(stored)
+    assert old.heading == "sincos"
+    torch.manual_seed(0)
+    sincos, axis = LEF(old).eval(), LEF(small_config(heading="axis")).eval()
+    x = torch.randn(5, sincos.cfg.d_model)
+    assert sincos.heads.regress(x).shape == (5, 8)
+    assert axis.heads.regress(x).shape == (5, 9)
+    missing = axis.load_state_dict(sincos.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("heads.direction.") for k in missing)
+    with pytest.raises(ValueError, match="heading"):
+        small_config(heading="euler")

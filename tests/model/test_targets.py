@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from lef_model.targets import INSIDE_WEIGHT, build_targets, token_centres
@@ -55,10 +56,12 @@ def test_tokens_outside_every_box_regress_only_near_a_centre_and_small_boxes_wei
     assert (t.foreground[~inside] == 0).all() and (t.foreground[inside] == 1).all()
 
 
-def test_the_corner_loss_is_zero_at_the_target_blind_to_a_half_turn_and_weighs_length_by_size():
+@pytest.mark.parametrize("heading", ["axis", "sincos"])
+def test_the_corner_loss_is_zero_at_the_target_blind_to_a_half_turn_and_weighs_length_by_size(heading):
     """The decoded box's corners against its box's: zero for the target regression, also with the heading
     turned by 180 degrees; the same log-length error costs a 12 m bus more than three times what it costs
-    a 4 m car (its corners move three times as far, and SmoothL1 is quadratic below 0.1 m)."""
+    a 4 m car (its corners move three times as far, and SmoothL1 is quadratic below 0.1 m). A quarter
+    turn costs."""
     from lef_model.losses import corner_loss
 
     coords = _all_cells_near(0.0, 0.0, 3.0)
@@ -66,20 +69,52 @@ def test_the_corner_loss_is_zero_at_the_target_blind_to_a_half_turn_and_weighs_l
 
     def loss(length: float, change) -> float:
         boxes = torch.tensor([[0.0, 0.0, 0.8, length, 2.0, 1.6, 0.4]])
-        t = build_targets(GRID, coords, valid, boxes, torch.tensor([0]), 0.32)
+        t = build_targets(GRID, coords, valid, boxes, torch.tensor([0]), 0.32, heading=heading)
         reg = t.regression.clone()
         change(reg)
         return float(corner_loss(GRID, coords, reg, t))
 
-    def turn(reg):
-        reg[:, 6:8] *= -1
+    def turn(reg):  # 180 degrees: the direction's sign, or sin and cos of the heading
+        if heading == "axis":
+            reg[:, 8] *= -1
+        else:
+            reg[:, 6:8] *= -1
+
+    def quarter(reg):  # 90 degrees: sin 2θ, cos 2θ negated, or (sin, cos) -> (cos, -sin)
+        if heading == "axis":
+            reg[:, 6:8] *= -1
+        else:
+            reg[:, 6:8] = torch.stack([reg[:, 7], -reg[:, 6]], dim=1)
 
     def longer(reg):
         reg[:, 3] += 0.1
 
     assert loss(4.0, lambda reg: None) < 1e-6 and loss(4.0, turn) < 1e-6
+    assert loss(4.0, quarter) > 0.5
     car, bus = loss(4.0, longer), loss(12.0, longer)
     assert car > 0.05 and bus > 3.0 * car
+
+
+@pytest.mark.parametrize("axis", [True, False])
+def test_the_heading_encoding_decodes_to_the_heading_in_every_direction(axis):
+    """encode_heading -> decode_heading returns every heading (the axis ones included, where 2θ wraps)
+    within 1e-5 rad, in (-180, 180] degrees; the axis encoding's first two columns are the same for θ and
+    θ + 180 degrees, and its direction tells them apart."""
+    from lef_model.heads import REG_DIM, decode_heading, encode_heading
+
+    theta = torch.cat([torch.linspace(-np.pi + 1e-4, np.pi, 721), torch.tensor([0.0, np.pi / 2, -np.pi / 2])])
+    columns = encode_heading(theta, axis)
+    reg = torch.cat([torch.zeros(len(theta), 6), columns], dim=1)
+    assert reg.shape[1] == REG_DIM + int(axis)
+    back = decode_heading(reg)
+    error = torch.remainder(back - theta + np.pi, 2 * np.pi) - np.pi
+    assert error.abs().max() < 1e-5
+    assert (back > -np.pi - 1e-6).all() and (back <= np.pi + 1e-6).all()
+    if axis:
+        turned = encode_heading(torch.remainder(theta + 2 * np.pi, 2 * np.pi) - np.pi, axis)
+        assert torch.allclose(turned[:, :2], columns[:, :2], atol=1e-5)
+        middle = (theta.abs() - np.pi / 2).abs() > 1e-3  # away from the axis' own ends
+        assert (turned[middle, 2] == -columns[middle, 2]).all()
 
 
 def test_long_targets_stretch_the_heatmap_along_a_bus_but_not_a_car():

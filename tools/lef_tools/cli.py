@@ -88,6 +88,10 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--local-conv", type=_odd_kernel, default=0, metavar="K",
                    help="a dense depthwise K x K convolution over the stride-4 tokens (odd K; default 0: "
                    "none); with --init it starts as the identity")
+    p.add_argument("--heading", default="axis", choices=["axis", "sincos"],
+                   help="the box head's heading: axis (sin 2θ, cos 2θ and a direction logit; default) or "
+                   "sincos (sin θ, cos θ, the first models'); with --init from a sincos model, the direction "
+                   "head starts fresh")
     p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
     p.add_argument("--stop-step", type=COUNT, default=None,
                    help="stop with a checkpoint after this step; the learning-rate schedule stays that of "
@@ -151,7 +155,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.train import TrainConfig, train
 
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
-                                                 local_conv=args.local_conv), seed=args.seed,
+                                                 local_conv=args.local_conv, heading=args.heading),
+                      seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
                       sensors=args.sensors, init=args.init, corner_weight=args.corner_weight,
                       targets=args.targets, rotate=args.rotate,
