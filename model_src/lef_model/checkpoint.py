@@ -51,12 +51,16 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
     return model.eval(), ckpt
 
 
-def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None = None) -> None:
+def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None = None,
+         refine: bool | None = None) -> None:
     """Write the weights of a training checkpoint without its optimiser state: the file that ships.
-    iou_alpha replaces the score's IoU exponents (chosen after training on validation seeds)."""
+    iou_alpha replaces the score's IoU exponents (chosen after training on validation seeds); refine
+    turns the box refinement on or off (ModelConfig.refine)."""
     _, ckpt = load_checkpoint(path)
     shipped = {key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt}
     if iou_alpha is not None:
         shipped["model_config"] = {**shipped["model_config"], "iou_alpha": tuple(iou_alpha)}
+    if refine is not None:
+        shipped["model_config"] = {**shipped["model_config"], "refine": bool(refine)}
     torch.save(shipped, out)
 

@@ -13,7 +13,7 @@ ATTENTIONS = ("self", "cross", "mix")
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
-          "heading": "sincos"}
+          "heading": "sincos", "refine": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -58,6 +58,9 @@ class ModelConfig:
     # target that is (sin θ, cos θ) half the time and its negation the other half is any point of a box
     # about the origin, so the loss no longer fixes the axis and oblique boxes fall onto the grid's axes.
     heading: str = "axis"
+    # Refit each of the best-scoring vehicle boxes' heading and centre to the points of the foreground
+    # pillars around it, inside the graph (refine.py; no weights, so any trained model can turn it on).
+    refine: bool = True
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:

@@ -21,6 +21,7 @@ from .config import ModelConfig
 from .diffusion import Diffusion
 from .heads import Heads, next_state, top_boxes
 from .pillar_net import PillarFeatureNet
+from .refine import refine_boxes
 from .sparse import cell_ids, index_map, mask_rows
 
 
@@ -121,6 +122,11 @@ class LEF(nn.Module):
                        else (lambda tokens: self.heads.iou(x[tokens])[:, 0]))
         boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, index,
                                                      cfg.min_box_score, rescore, cfg.iou_alpha)
+        if cfg.refine:  # heading and centre refit to the points of the foreground pillars (refine.py)
+            n = pillar_x.shape[0]
+            foreground = torch.sigmoid(seg[:n]) > cfg.foreground_threshold
+            boxes = refine_boxes(g, inputs[c.POINTS], kept, num_points, pillar_coords, foreground, boxes,
+                                 scores, labels, box_valid)
         # The next state is drawn from the tokens this frame observed (the filled pillars, the first n):
         # a cell only the history covers is fused for one frame, then left out. Carried on, those cells
         # kept their foreground score and filled the state with a trail of stale cells (about two thirds

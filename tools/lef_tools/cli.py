@@ -219,13 +219,17 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alphas", type=_alphas, default=None,
                    help="the IoU-aware score's alpha per class, e.g. 0,0,0 (chosen with lef diagnose "
                    "--alphas; default: the checkpoint's)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
+                   help="refit the vehicle boxes' heading and centre to their points inside the graph "
+                   "(no weights, so it turns on for any model; default: the checkpoint's, off for models "
+                   "from before it)")
 
 
 def _run_ship(args: argparse.Namespace) -> int:
     _train_extra("ship")
     from lef_model.checkpoint import ship
 
-    ship(args.checkpoint, args.output, args.alphas)
+    ship(args.checkpoint, args.output, args.alphas, args.refine)
     print(f"wrote {args.output}")
     return 0
 
