@@ -29,8 +29,9 @@ lef train -o runs/single_geo --fusion none --init runs/single_ft/last.pt --seed 
 lef train -o runs/lef_geo --init runs/lef_ft/last.pt --seed 2 --steps 2600 --lr 1e-3 $T
 wait
 
-# 4. Ship, export (parity-gated), regenerate the golden fixtures.
-lef ship --checkpoint runs/lef_geo/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0,0,0
-lef ship --checkpoint runs/single_geo/last.pt -o model_src/lef_model/weights/lef_single.pt --alphas 0,0,0
+# 4. Ship with the box refinement on (it has no weights; added after training), export (parity-gated),
+#    regenerate the golden fixtures.
+lef ship --checkpoint runs/lef_geo/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0,0,0 --refine
+lef ship --checkpoint runs/single_geo/last.pt -o model_src/lef_model/weights/lef_single.pt --alphas 0,0,0 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
 python golden/make_golden.py

@@ -124,9 +124,8 @@ class LEF(nn.Module):
                                                      cfg.min_box_score, rescore, cfg.iou_alpha)
         if cfg.refine:  # heading and centre refit to the points of the foreground pillars (refine.py)
             n = pillar_x.shape[0]
-            foreground = torch.sigmoid(seg[:n]) > cfg.foreground_threshold
-            boxes = refine_boxes(g, inputs[c.POINTS], kept, num_points, pillar_coords, foreground, boxes,
-                                 scores, labels, box_valid)
+            boxes = refine_boxes(g, inputs[c.POINTS], kept, num_points, pillar_coords, torch.sigmoid(seg[:n]),
+                                 cfg.foreground_threshold, boxes, scores, labels, box_valid)
         # The next state is drawn from the tokens this frame observed (the filled pillars, the first n):
         # a cell only the history covers is fused for one frame, then left out. Carried on, those cells
         # kept their foreground score and filled the state with a trail of stale cells (about two thirds

@@ -46,10 +46,10 @@ def _pillars(points):
 
 def _refine(points, boxes, labels, foreground=None):
     padded, rows, count, coords = _pillars(points)
-    fg = torch.ones(len(rows), dtype=torch.bool) if foreground is None else foreground(coords)
+    fg = torch.ones(len(rows)) if foreground is None else foreground(coords)
     boxes = torch.tensor(np.asarray(boxes), dtype=torch.float32)
     n = len(boxes)
-    return refine_boxes(G, padded, rows, count, coords, fg, boxes, torch.linspace(0.9, 0.5, n),
+    return refine_boxes(G, padded, rows, count, coords, fg, 0.3, boxes, torch.linspace(0.9, 0.5, n),
                         torch.tensor(labels, dtype=torch.int32), torch.ones(n, dtype=torch.bool)).numpy()
 
 
@@ -99,7 +99,7 @@ def test_only_the_points_of_foreground_pillars_count():
     points = _outline(truth[:2], truth[3], truth[4], truth[6])
     loose = truth.copy()
     loose[6] = 0.0
-    out = _refine(points, [loose], [0], foreground=lambda coords: torch.zeros(len(coords), dtype=torch.bool))
+    out = _refine(points, [loose], [0], foreground=lambda coords: torch.full((len(coords),), 0.2))
     assert np.array_equal(out[0], loose.astype(np.float32))
 
 
