@@ -104,6 +104,11 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
     assert shipped.cfg.iou_alpha == (0.2, 0.4, 0.6) and trained.cfg.iou_alpha != (0.2, 0.4, 0.6)
     for (name, a), b in zip(trained.state_dict().items(), shipped.state_dict().values(), strict=True):
         assert torch.equal(a, b), name
+    assert trained.cfg.refine  # a new model refines by default; shipping can turn it off and on again
+    ship(tmp_path / "last.pt", tmp_path / "plain.pt", refine=False)
+    assert not load_checkpoint(tmp_path / "plain.pt")[0].cfg.refine
+    ship(tmp_path / "plain.pt", tmp_path / "again.pt", refine=True)
+    assert load_checkpoint(tmp_path / "again.pt")[0].cfg.refine
 
 
 def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):
