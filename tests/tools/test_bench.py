@@ -237,8 +237,9 @@ def test_int8_keeps_the_tiny_products_heads_and_joins_in_float_and_quantizes_the
 
     source = onnx.load(str(small_onnx))
     weights = {init.name: list(init.dims) for init in source.graph.initializer}
-    # two layers in each of the four heads (seg, heatmap, box, IoU), the seg head run twice (diffusion seeds)
-    assert len(scoped_products(source, ("model.heads",))) == 10
+    # two layers in each of the five heads (seg, heatmap, box, direction, IoU), the seg head run twice
+    # (diffusion seeds)
+    assert len(scoped_products(source, ("model.heads",))) == 12
     joins = scoped_products(source, ("model.backbone.down", "model.backbone.up"))
     assert len(joins) >= 4  # each stride's downsampling join and its top-down fusion
     small = small_products(source) + scoped_products(source)
