@@ -174,7 +174,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
     ckpt_path = out_dir / "last.pt"
     if resume and ckpt_path.exists():
         deployed, ckpt = load_checkpoint(ckpt_path)
-        if ckpt["model_config"] != cfg.model.to_dict():
+        # the box refinement has no weights and no part in the losses: a run may resume with it switched
+        if replace(deployed.cfg, refine=cfg.model.refine).to_dict() != cfg.model.to_dict():
             raise ValueError(f"{ckpt_path} holds another model config; train into a new folder")
         model.load_state_dict(deployed.state_dict())  # onto the model's device
         opt.load_state_dict(ckpt["optimizer"])

@@ -269,3 +269,17 @@ def test_rotate_share_turns_that_share_of_the_crops_the_same_way_as_all_turned()
     stored = json.loads(json.dumps(__import__("dataclasses").asdict(_tiny_train_config(1))))
     del stored["rotate_share"]
     assert TrainConfig.from_dict(stored).rotate_share == 1.0
+
+
+def test_a_run_from_before_the_box_refinement_resumes_with_it_on(tmp_path):
+    """A checkpoint whose stored config predates `refine` (no weights, no part in the losses) resumes
+    under a config that has it; one of another model is still refused."""
+    train(_tiny_train_config(1), tmp_path)
+    ckpt = torch.load(tmp_path / "last.pt", weights_only=True)
+    del ckpt["model_config"]["refine"]
+    torch.save(ckpt, tmp_path / "last.pt")
+    train(_tiny_train_config(2), tmp_path)
+    assert load_checkpoint(tmp_path / "last.pt")[1]["step"] == 2
+    other = _tiny_train_config(3)
+    with pytest.raises(ValueError, match="another model config"):
+        train(replace(other, model=replace(other.model, heading="sincos")), tmp_path)
