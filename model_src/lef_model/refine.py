@@ -92,8 +92,8 @@ def refine_boxes(grid: Grid, points: Tensor, rows: Tensor, num_points: Tensor, c
     gap = torch.minimum(torch.minimum(u - u_lo, u_hi - u), torch.minimum(w - w_lo, w_hi - w))  # nearest edge
     closeness = ((1.0 - pen[..., 0:1] / FAR) / gap.clamp(min=CLOSE_M)).sum(1)  # (R, A), masked points 0
     axis = angle[closeness.argmax(dim=1)]  # (R,)
-    heading = box[:, 6] + wrap_quarter(axis - box[:, 6])  # the fitted axis nearest the network's heading
-    heading = torch.atan2(torch.sin(heading), torch.cos(heading))  # back into (-180, 180]
+    turn = wrap_quarter(axis - box[:, 6])  # to the fitted axis nearest the network's heading
+    heading = box[:, 6] + turn  # unwrapped: only its sine and cosine are read below
 
     c, sn = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
     lx, ly = q[..., 0] * c + q[..., 1] * sn, q[..., 1] * c - q[..., 0] * sn  # (R, N) in the refit box frame
@@ -114,9 +114,7 @@ def refine_boxes(grid: Grid, points: Tensor, rows: Tensor, num_points: Tensor, c
     shift = ((moved - box[:, :2]) ** 2).sum(1).sqrt()
     # all of the refit up to MAX_SHIFT_M - BLEND_M of shift, none of it from MAX_SHIFT_M, linear between
     weight = ((MAX_SHIFT_M - shift) / BLEND_M).clamp(0.0, 1.0) * (vehicle[sel] & (count >= MIN_POINTS))
-    turn = heading - box[:, 6]
-    turn = torch.atan2(torch.sin(turn), torch.cos(turn))
+    yaw = box[:, 6] + weight * turn
     new = torch.cat([box[:, :2] + weight[:, None] * (moved - box[:, :2]), box[:, 2:6],
-                     (box[:, 6] + weight * turn)[:, None]], dim=1)
-    new = torch.cat([new[:, :6], torch.atan2(torch.sin(new[:, 6:]), torch.cos(new[:, 6:]))], dim=1)
+                     torch.atan2(torch.sin(yaw), torch.cos(yaw))[:, None]], dim=1)  # yaw into (-180, 180]
     return boxes.index_copy(0, sel, new)

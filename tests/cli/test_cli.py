@@ -226,6 +226,17 @@ def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx
     assert json.loads(out.read_text()) == report
 
 
+def test_eval_nms_iou_runs_the_runtimes_nms_and_records_it(small_onnx, capsys):
+    """`lef eval --nms-iou 0.1` drops overlapping detections of the run without it, and says it ran NMS."""
+    argv = ["eval", "--seeds", "3", "--frames", "2", "--model", str(small_onnx), "--score-threshold", "0.05"]
+    _, plain = run_json(capsys, argv)
+    code, nms = run_json(capsys, [*argv, "--nms-iou", "0.1"])
+    assert code == 0
+    assert plain["settings"]["nms_iou"] is None and nms["settings"]["nms_iou"] == 0.1
+    kept, all_ = (r["sequences"][0]["detections_per_frame"]["mean"] for r in (nms, plain))
+    assert 0 < kept < all_  # the small model's boxes overlap: 13.5 against 16 a frame
+
+
 @pytest.mark.parametrize("argv", [["demo", "--frames", "1"], ["eval", "--frames", "1", "--seeds", "0"],
                                   ["detect", "in.mcap", "-o", "out.mcap"], ["inspect"]])
 def test_a_missing_model_file_is_a_clear_error_with_a_nonzero_exit_code(argv, tmp_path, capsys, monkeypatch):

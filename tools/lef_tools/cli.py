@@ -406,6 +406,8 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=COUNT, default=50, help="frames per sequence (default 50)")
     p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
+    p.add_argument("--nms-iou", type=IOU, default=None, help="per-class rotated-BEV NMS at this IoU, as "
+                   "`lef detect --nms-iou` runs it (default: off)")
     _add_output(p, "also write the JSON results to this file")
     p.add_argument("--checkpoint", default=None,
                    help="evaluate a training checkpoint (last.pt) in PyTorch instead of a model file "
@@ -424,7 +426,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
         model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
-                            score_threshold=args.score_threshold, progress=bars)
+                            score_threshold=args.score_threshold, nms_iou=args.nms_iou, progress=bars)
     if args.output:
         write_json(args.output, report)
     if args.json:

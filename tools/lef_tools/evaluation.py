@@ -181,11 +181,12 @@ def format_stats(stats: dict) -> str:
 
 def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAULT_SEEDS, frames: int = 50,
                    threads: int = 2, *, score_threshold: float | None = None,
-                   progress: Progress = quiet) -> dict:
+                   nms_iou: float | None = None, progress: Progress = quiet) -> dict:
     """Run the model over the simulated validation sequences `seeds` of `frames` frames each and score it.
 
     model: a .onnx path, None for the bundled model, or a backend (`lef eval --checkpoint`: the PyTorch
-    reference); score_threshold overrides the model's default.
+    reference); score_threshold overrides the model's default; nms_iou turns on the runtime's per-class
+    rotated-BEV NMS at that IoU (default off).
     Returns {"settings": {...}, "results": metrics.evaluate(...) over every frame of every sequence,
     "sequences": [{"seed", **frame_stats}]}, JSON-ready.
     """
@@ -193,7 +194,8 @@ def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAU
     if frames < 1:
         raise InputError("frames", "at least 1", str(frames))
     on_file = model is None or isinstance(model, (str, os.PathLike))  # else a backend, threads its own
-    detector = Detector(model, threads=threads if on_file else None, score_threshold=score_threshold)
+    detector = Detector(model, threads=threads if on_file else None, score_threshold=score_threshold,
+                        nms_iou=nms_iou)
     runs = [run_sequence(detector, seed, frames, progress=progress)
             for seed in progress(seeds, "sequences", len(seeds), "seq")]
     results = evaluate([g for run in runs for g in run.ground_truth],
