@@ -11,6 +11,8 @@ from lef_runtime import contract as c
 
 # ops the fp16 variant keeps in fp32: onnxruntime's CPU kernels lack fp16 ScatterElements(add) and friends
 FP32_OPS = ("ScatterElements", "ScatterND", "GatherND", "TopK", "CumSum")
+# and the box refinement (lef_model/refine.py), whose masks add a 1e9 sentinel that float16 turns into inf
+FP32_CALLS = ("refine_boxes(",)
 INT8_MIN_ROWS = 16  # products whose constant weight has a shorter side stay float32 in the int8 variant
 # and the products of these modules (the heads, the strided joins between scales), see scoped_products
 INT8_FP32_SCOPES = ("model.heads", "model.backbone.down", "model.backbone.up")
@@ -45,6 +47,18 @@ def scoped_products(proto: Any, scopes: Sequence[str] = INT8_FP32_SCOPES) -> lis
             if node.op_type in ("MatMul", "Gemm") and any(s in scope(node) for s in scopes)]
 
 
+def traced_nodes(proto: Any, calls: Sequence[str] = FP32_CALLS) -> list[str]:
+    """Names of the nodes whose exporter stack trace passes through any of the source lines `calls`
+    (e.g. "refine_boxes(": every node the box refinement made); none in a file without stack traces.
+
+    The fp16 variant keeps those of FP32_CALLS in float32: in float16 the refinement's masked minima
+    and maxima overflow to inf and some vehicle boxes come out NaN."""
+    def trace(node: Any) -> str:
+        return next((p.value for p in node.metadata_props if p.key == "pkg.torch.onnx.stack_trace"), "")
+
+    return [node.name for node in proto.graph.node if any(call in trace(node) for call in calls)]
+
+
 def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[str, dict]:
     """fp16 and int8 copies of the graph in out_dir: {name: {"path"} or {"skipped": reason}}."""
     try:
@@ -63,10 +77,12 @@ def make_variants(model: str | os.PathLike, out_dir: str | os.PathLike) -> dict[
         variants["fp16"] = {"skipped": f"onnxruntime.transformers.float16 is not available ({error})"}
     else:
         path = out / f"{stem}.fp16.onnx"
+        refine = traced_nodes(source)
         half = convert_float_to_float16(source, keep_io_types=True,
-                                        op_block_list=sorted({*DEFAULT_OP_BLOCK_LIST, *FP32_OPS}))
+                                        op_block_list=sorted({*DEFAULT_OP_BLOCK_LIST, *FP32_OPS}),
+                                        node_block_list=refine)
         onnx.save(half, str(path))
-        variants["fp16"] = {"path": str(path), "kept_fp32": list(FP32_OPS)}
+        variants["fp16"] = {"path": str(path), "kept_fp32": [*FP32_OPS, f"{len(refine)} refinement nodes"]}
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     path = out / f"{stem}.int8.onnx"

@@ -115,7 +115,8 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
     cfg = model.cfg
     backend = TorchBackend(model)
     stacking = cfg.fusion == "early_to_early"
-    detector = None if stacking else Detector(backend, score_threshold=SCORE_THRESHOLD)
+    # no NMS, as the ablation tables ran
+    detector = None if stacking else Detector(backend, score_threshold=SCORE_THRESHOLD, nms_iou=None)
     gts, preds, tokens = [], [], []
     began = time.monotonic()
     for seed in progress(seeds, f"eval {checkpoint.parent.name} h={history}", len(seeds), "seq"):

@@ -93,7 +93,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     torch.set_num_threads(threads)
     g = model.cfg.grid
     recorder = Recorder(model)
-    detector = Detector(recorder, score_threshold=model.cfg.min_box_score)
+    detector = Detector(recorder, score_threshold=model.cfg.min_box_score, nms_iou=None)  # NMS: a variant
     names = g.class_names
     truth, predicted = [], {v: [] for v in VARIANTS}
     swept = {(a, nms): [] for a in alphas for nms in (False, True)}

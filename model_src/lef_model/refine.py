@@ -114,7 +114,11 @@ def refine_boxes(grid: Grid, points: Tensor, rows: Tensor, num_points: Tensor, c
     shift = ((moved - box[:, :2]) ** 2).sum(1).sqrt()
     # all of the refit up to MAX_SHIFT_M - BLEND_M of shift, none of it from MAX_SHIFT_M, linear between
     weight = ((MAX_SHIFT_M - shift) / BLEND_M).clamp(0.0, 1.0) * (vehicle[sel] & (count >= MIN_POINTS))
-    yaw = box[:, 6] + weight * turn
-    new = torch.cat([box[:, :2] + weight[:, None] * (moved - box[:, :2]), box[:, 2:6],
-                     torch.atan2(torch.sin(yaw), torch.cos(yaw))[:, None]], dim=1)  # yaw into (-180, 180]
+    # where, not a product with weight 0: a box without points has an extent of -+FAR, its `moved` out of
+    # float16's range in the fp16 variant, and 0 * inf would be NaN
+    taken = weight > 0
+    xy = torch.where(taken[:, None], box[:, :2] + weight[:, None] * (moved - box[:, :2]), box[:, :2])
+    yaw = torch.where(taken, box[:, 6] + weight * turn, box[:, 6])
+    yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))  # into (-180, 180]
+    new = torch.cat([xy, box[:, 2:6], yaw[:, None]], dim=1)
     return boxes.index_copy(0, sel, new)

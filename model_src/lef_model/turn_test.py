@@ -55,7 +55,7 @@ def turn_test(model: LEF, seeds: Sequence[int], frames: int, degrees: Sequence[f
               progress: Progress = quiet) -> list[dict]:
     """Per turn: the LEVEL_1 vehicles within RADIUS_M, how many a box matched, the matched boxes' median
     heading error and share under 10 degrees, and their median angle to the grid's nearer axis."""
-    detector = Detector(TorchBackend(model), score_threshold=model.cfg.min_box_score)
+    detector = Detector(TorchBackend(model), score_threshold=model.cfg.min_box_score, nms_iou=None)
     rows = []
     for deg in degrees:
         turn = yaw_transform(deg)

@@ -32,7 +32,7 @@ from .contract import (
 from .errors import ContractVersionError, GraphSpecError, InputError, ModelLoadError, StateError
 from .geometry import relative_pose, rigid_problem
 from .memory import keep_freed_memory
-from .postprocess import class_thresholds, postprocess
+from .postprocess import NMS_IOU, class_thresholds, postprocess
 from .voxelize import graph_inputs, voxelize
 
 BUNDLED_MODEL = Path(__file__).parent / "models" / "lef.onnx"
@@ -304,9 +304,9 @@ class Detector:
     model: a path to a .onnx file, a backend object (as the PyTorch reference), or None for the
     bundled model; providers, threads and spin configure its `OnnxBackend`. score_threshold /
     class_score_thresholds override the model's defaults (see `postprocess.class_thresholds`); nms_iou
-    turns on per-class rotated-BEV NMS. The history is reset after a gap above max_gap_s seconds, a
-    translation above max_jump_m metres or a rotation above max_jump_deg degrees between consecutive
-    frames.
+    is the per-class rotated-BEV NMS IoU (default `postprocess.NMS_IOU`, 0.1; None: no NMS). The
+    history is reset after a gap above max_gap_s seconds, a translation above max_jump_m metres or a
+    rotation above max_jump_deg degrees between consecutive frames.
     Constructing one keeps the C heap's freed memory for reuse in this process (`memory.py`: glibc
     only), so the frames' large temporaries do not page-fault again every frame.
     """
@@ -315,7 +315,7 @@ class Detector:
                  providers: list[str] | None = None, threads: int | None = None, spin: bool | None = None,
                  score_threshold: float | None = None,
                  class_score_thresholds: dict[str, float] | list[float] | None = None,
-                 nms_iou: float | None = None, max_gap_s: float = 0.5, max_jump_m: float = 5.0,
+                 nms_iou: float | None = NMS_IOU, max_gap_s: float = 0.5, max_jump_m: float = 5.0,
                  max_jump_deg: float = 30.0) -> None:
         self.backend = open_backend(model, providers, threads, spin)
         self.metadata = self.backend.metadata

@@ -226,15 +226,18 @@ def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx
     assert json.loads(out.read_text()) == report
 
 
-def test_eval_nms_iou_runs_the_runtimes_nms_and_records_it(small_onnx, capsys):
-    """`lef eval --nms-iou 0.1` drops overlapping detections of the run without it, and says it ran NMS."""
+def test_eval_runs_the_runtimes_nms_by_default_and_no_nms_turns_it_off(small_onnx, capsys):
+    """`lef eval` runs NMS at 0.1 unless told otherwise: it drops overlapping detections that `--no-nms`
+    keeps, `--nms-iou 0.9` keeps more of them, and the settings say which ran."""
     argv = ["eval", "--seeds", "3", "--frames", "2", "--model", str(small_onnx), "--score-threshold", "0.05"]
-    _, plain = run_json(capsys, argv)
-    code, nms = run_json(capsys, [*argv, "--nms-iou", "0.1"])
+    code, nms = run_json(capsys, argv)
+    _, plain = run_json(capsys, [*argv, "--no-nms"])
+    _, loose = run_json(capsys, [*argv, "--nms-iou", "0.9"])
     assert code == 0
-    assert plain["settings"]["nms_iou"] is None and nms["settings"]["nms_iou"] == 0.1
-    kept, all_ = (r["sequences"][0]["detections_per_frame"]["mean"] for r in (nms, plain))
-    assert 0 < kept < all_  # the small model's boxes overlap: 13.5 against 16 a frame
+    assert nms["settings"]["nms_iou"] == 0.1 and plain["settings"]["nms_iou"] is None
+    assert loose["settings"]["nms_iou"] == 0.9
+    kept, looser, all_ = (r["sequences"][0]["detections_per_frame"]["mean"] for r in (nms, loose, plain))
+    assert 0 < kept < all_ and kept <= looser <= all_  # the small model's boxes overlap: 13.5 against 16
 
 
 @pytest.mark.parametrize("argv", [["demo", "--frames", "1"], ["eval", "--frames", "1", "--seeds", "0"],

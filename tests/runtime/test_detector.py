@@ -433,6 +433,14 @@ def test_nms_uses_rotated_overlap():
     np.testing.assert_array_equal(nms_bev(boxes, scores, labels, 0.3), [0])
 
 
+def test_the_detector_runs_nms_at_0_1_by_default_and_none_turns_it_off(recorder):
+    """Detector's default per-class NMS IoU is postprocess.NMS_IOU (0.1); nms_iou=None keeps every box."""
+    from lef_runtime.postprocess import NMS_IOU
+
+    assert NMS_IOU == 0.1 and Detector(recorder).nms_iou == NMS_IOU
+    assert Detector(recorder, nms_iou=None).nms_iou is None
+
+
 def test_postprocess_applies_nms_when_asked():
     """postprocess with nms_iou removes the overlapped box that it keeps without."""
     out = _outputs([[0, 0, 0, 4, 2, 1, 0], [1, 0, 0, 4, 2, 1, 0]], [0.9, 0.7], [0, 0])

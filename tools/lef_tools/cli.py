@@ -362,8 +362,7 @@ def _add_detect(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pose-file", default=None, help="KITTI pose file for point cloud files and folders")
     p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
-    p.add_argument("--nms-iou", type=IOU, default=None, help="per-class rotated-BEV NMS at this IoU "
-                   "(default: off)")
+    _add_nms(p)
     p.add_argument("--spin", action="store_true", help="let onnxruntime's idle threads spin-wait instead of "
                    "sleeping: faster on a CPU with nothing else to do, slower when other work shares it")
     _add_model(p, "print the summary")
@@ -375,7 +374,7 @@ def _run_detect(args: argparse.Namespace) -> int:
     summary = run_detect(args.input, args.output, jsonl=args.jsonl, png_dir=args.png_dir,
                          points_topic=args.points_topic, pose_topic=args.pose_topic, extrinsic=args.extrinsic,
                          sensor_height=args.sensor_height, pose_file=args.pose_file,
-                         score_threshold=args.score_threshold, nms_iou=args.nms_iou, model=args.model,
+                         score_threshold=args.score_threshold, nms_iou=_nms_iou(args), model=args.model,
                          threads=args.threads, spin=args.spin, progress=bars)
     _show(args, summary, format_summary)
     if not summary["complete"]:
@@ -400,14 +399,27 @@ def _run_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_nms(p: argparse.ArgumentParser) -> None:
+    nms = p.add_mutually_exclusive_group()
+    nms.add_argument("--nms-iou", type=IOU, default=None,
+                     help="per-class rotated-BEV NMS at this IoU (default: the runtime's, 0.1)")
+    nms.add_argument("--no-nms", action="store_true", help="no NMS: every peak the graph keeps")
+
+
+def _nms_iou(args: argparse.Namespace) -> float | None:
+    """The NMS IoU that --nms-iou / --no-nms ask for: theirs, None, or the runtime's default."""
+    from lef_runtime.postprocess import NMS_IOU
+
+    return None if args.no_nms else NMS_IOU if args.nms_iou is None else args.nms_iou
+
+
 def _add_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0-4",
                    help="validation seeds: a range or list such as 0-4 or 0,3,7-8 (default 0-4; < 1000000)")
     p.add_argument("--frames", type=COUNT, default=50, help="frames per sequence (default 50)")
     p.add_argument("--score-threshold", type=FRACTION, default=None,
                    help="detection score threshold (default: the model's)")
-    p.add_argument("--nms-iou", type=IOU, default=None, help="per-class rotated-BEV NMS at this IoU, as "
-                   "`lef detect --nms-iou` runs it (default: off)")
+    _add_nms(p)
     _add_output(p, "also write the JSON results to this file")
     p.add_argument("--checkpoint", default=None,
                    help="evaluate a training checkpoint (last.pt) in PyTorch instead of a model file "
@@ -426,7 +438,7 @@ def _run_eval(args: argparse.Namespace) -> int:
 
         model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
-                            score_threshold=args.score_threshold, nms_iou=args.nms_iou, progress=bars)
+                            score_threshold=args.score_threshold, nms_iou=_nms_iou(args), progress=bars)
     if args.output:
         write_json(args.output, report)
     if args.json:

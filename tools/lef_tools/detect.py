@@ -21,6 +21,7 @@ from lef_runtime.io.jsonl import JsonlWriter, frame_record, to_jsonable
 from lef_runtime.io.mcap_out import McapWriter
 from lef_runtime.io.mcap_reader import McapRecording
 from lef_runtime.io.readers import RecordedFrame, Recording, open_recording
+from lef_runtime.postprocess import NMS_IOU
 from scipy.spatial.transform import Rotation
 
 from .bev import draw_bev, grid_extent
@@ -112,7 +113,7 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
                points_topic: str | None = None, pose_topic: str | None = None,
                extrinsic: str | np.ndarray | None = None, sensor_height: float | None = None,
                pose_file: str | os.PathLike | None = None, score_threshold: float | None = None,
-               nms_iou: float | None = None, model: str | os.PathLike | None = None,
+               nms_iou: float | None = NMS_IOU, model: str | os.PathLike | None = None,
                threads: int = 2, spin: bool = False, progress: Progress = quiet) -> dict:
     """Detect in every frame of a recording (anything `open_recording` reads) and write the outputs.
 

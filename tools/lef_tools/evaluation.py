@@ -20,6 +20,7 @@ from lef_runtime.contract import Grid
 from lef_runtime.detector import Detections, Detector, Diagnostics
 from lef_runtime.errors import InputError, OutputError
 from lef_runtime.io.jsonl import to_jsonable
+from lef_runtime.postprocess import NMS_IOU
 
 from .metrics import evaluate
 from .progress import Progress, quiet
@@ -181,12 +182,12 @@ def format_stats(stats: dict) -> str:
 
 def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAULT_SEEDS, frames: int = 50,
                    threads: int = 2, *, score_threshold: float | None = None,
-                   nms_iou: float | None = None, progress: Progress = quiet) -> dict:
+                   nms_iou: float | None = NMS_IOU, progress: Progress = quiet) -> dict:
     """Run the model over the simulated validation sequences `seeds` of `frames` frames each and score it.
 
     model: a .onnx path, None for the bundled model, or a backend (`lef eval --checkpoint`: the PyTorch
-    reference); score_threshold overrides the model's default; nms_iou turns on the runtime's per-class
-    rotated-BEV NMS at that IoU (default off).
+    reference); score_threshold overrides the model's default; nms_iou is the runtime's per-class rotated-BEV
+    NMS IoU (default the runtime's, None: no NMS).
     Returns {"settings": {...}, "results": metrics.evaluate(...) over every frame of every sequence,
     "sequences": [{"seed", **frame_stats}]}, JSON-ready.
     """
