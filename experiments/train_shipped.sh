@@ -2,8 +2,7 @@
 # The training of the shipped weights, as it ran: `bash experiments/train_shipped.sh` from the repository
 # root. On this project's 2-core CPU, one thread a run: step 1 took about 2.2 hours, step 2 about 110
 # minutes (LEF; the single-frame run beside it about 70), step 3 about 96 minutes (LEF; the
-# single-frame run 64; the time budget stopped LEF at 2,565 steps, and the same command resumed it),
-# step 4 86 minutes, steps 5-6 about 110 minutes (LEF). About 9 hours in all. results/model_card.md tells
+# single-frame run 64; the time budget stopped LEF at 2,565 steps, and the same command resumed it). results/model_card.md tells
 # the story.
 set -euo pipefail
 T="--threads 1 --rotate 0"  # these runs predate the crop rotation (lef train --rotate, default 180)
@@ -30,32 +29,9 @@ lef train -o runs/single_geo --fusion none --init runs/single_ft/last.pt --seed 
 lef train -o runs/lef_geo --init runs/lef_ft/last.pt --seed 2 --steps 2600 --lr 1e-3 $T
 wait
 
-# 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
-#    on new sequences (--seed 4); still the sin, cos heading of steps 1-3. About 86 minutes.
-lef train -o runs/single_mix --fusion none --heading sincos --init runs/single_geo/last.pt --seed 4 --steps 6000 \
-  --lr 1e-3 --rotate-share 0.5 --threads 1
-
-# 5. Both shipped models start from it with the axis heading (sin 2θ, cos 2θ and a new direction logit),
-#    LEF's fusion stage starting as the identity: 2,000 steps on new sequences (--seed 5), the same samples
-#    and steps for both (the single-frame run 33 minutes; LEF 22 minutes to step 884 at one thread, where
-#    it was stopped, then the same command at --threads 2 for 18 minutes).
-lef train -o runs/single_ax --fusion none --init runs/single_mix/last.pt --seed 5 --steps 2000 --lr 5e-4 \
-  --rotate-share 0.5 --threads 1 &
-lef train -o runs/lef_ax --init runs/single_mix/last.pt --seed 5 --steps 2000 --lr 5e-4 --rotate-share 0.5 --threads 1
-wait
-
-# 6. Both 3,500 steps more on new sequences (--seed 6), the same samples and steps for both again
-#    (LEF 68 minutes, the single-frame run 45, side by side).
-lef train -o runs/single_ax3 --fusion none --init runs/single_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 \
-  --rotate-share 0.5 --threads 1 &
-lef train -o runs/lef_ax3 --init runs/lef_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 --rotate-share 0.5 --threads 1
-wait
-
-# 7. Ship with the IoU-aware score at alpha 0.25 (chosen by lef diagnose --alphas on validation seeds 4-5)
-#    and the box refinement on (it has no weights), export (parity-gated), regenerate the golden fixtures.
-lef ship --checkpoint runs/lef_ax3/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax3/last.pt -o model_src/lef_model/weights/lef_single.pt --alphas 0.25,0.25,0.25 \
-  --refine
+# 4. Ship with the box refinement on (it has no weights; added after training), export (parity-gated),
+#    regenerate the golden fixtures.
+lef ship --checkpoint runs/lef_geo/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0,0,0 --refine
+lef ship --checkpoint runs/single_geo/last.pt -o model_src/lef_model/weights/lef_single.pt --alphas 0,0,0 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
 python golden/make_golden.py
-python tests/fixtures/make_small_onnx.py

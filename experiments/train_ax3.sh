@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The axis-head pair of results/model_card.md ("The axis-head pair, 5,500 steps"), as it ran: trained and
+# measured, not shipped yet (the golden parity test fails on two near-tie frames with these weights).
+# It continues experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About
+# 3.3 hours at one thread a run on this project's 2-core CPU. The weights are checkpoints/lef_ax3.pt and
+# checkpoints/single_ax3.pt (`lef ship --alphas 0.25,0.25,0.25 --refine`).
+set -euo pipefail
+
+# 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
+#    on new sequences (--seed 4); still the sin, cos heading of steps 1-3. About 86 minutes.
+lef train -o runs/single_mix --fusion none --heading sincos --init runs/single_geo/last.pt --seed 4 --steps 6000 \
+  --lr 1e-3 --rotate-share 0.5 --threads 1
+
+# 5. Both shipped models start from it with the axis heading (sin 2θ, cos 2θ and a new direction logit),
+#    LEF's fusion stage starting as the identity: 2,000 steps on new sequences (--seed 5), the same samples
+#    and steps for both (the single-frame run 33 minutes; LEF 22 minutes to step 884 at one thread, where
+#    it was stopped, then the same command at --threads 2 for 18 minutes).
+lef train -o runs/single_ax --fusion none --init runs/single_mix/last.pt --seed 5 --steps 2000 --lr 5e-4 \
+  --rotate-share 0.5 --threads 1 &
+lef train -o runs/lef_ax --init runs/single_mix/last.pt --seed 5 --steps 2000 --lr 5e-4 --rotate-share 0.5 --threads 1
+wait
+
+# 6. Both 3,500 steps more on new sequences (--seed 6), the same samples and steps for both again
+#    (LEF 68 minutes, the single-frame run 45, side by side).
+lef train -o runs/single_ax3 --fusion none --init runs/single_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 \
+  --rotate-share 0.5 --threads 1 &
+lef train -o runs/lef_ax3 --init runs/lef_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 --rotate-share 0.5 --threads 1
+wait
+
+# 7. The weights, as they lie in checkpoints/ (alpha chosen by lef diagnose --alphas on seeds 4-5).
+lef ship --checkpoint runs/lef_ax3/last.pt -o checkpoints/lef_ax3.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax3/last.pt -o checkpoints/single_ax3.pt --alphas 0.25,0.25,0.25 --refine
