@@ -28,7 +28,7 @@ from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import points_in_boxes
 from lef_runtime.iou import iou_3d
-from lef_runtime.postprocess import nms_bev
+from lef_runtime.postprocess import NMS_IOU, nms_bev  # the runtime's default IoU: the variant it runs
 from lef_tools.evaluation import ground_truth_of
 from lef_tools.metrics import LEVEL_1_MIN_POINTS, evaluate
 from lef_tools.progress import Progress, quiet
@@ -44,7 +44,6 @@ PART_NAMES = ("centre_m", "z_m", "log_length", "log_width", "log_height", "headi
 VARIANTS = ("network", "network_nms", "net_heat_net_box", "net_heat_target_box", "target_heat_net_box",
             "target_heat_target_box")
 DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of the centre-error table
-NMS_IOU = 0.1
 LENGTH_EDGES = (4.0, 7.0)  # metres: the vehicle size buckets of lef_runtime.geometry.size_bucket
 
 

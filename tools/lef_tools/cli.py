@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lef_runtime.errors import LefError
+from lef_runtime.postprocess import NMS_IOU
 
 from .progress import bars, to_stderr
 from .sim_config import SENSOR_PRESETS
@@ -401,16 +402,14 @@ def _run_inspect(args: argparse.Namespace) -> int:
 
 def _add_nms(p: argparse.ArgumentParser) -> None:
     nms = p.add_mutually_exclusive_group()
-    nms.add_argument("--nms-iou", type=IOU, default=None,
-                     help="per-class rotated-BEV NMS at this IoU (default: the runtime's, 0.1)")
+    nms.add_argument("--nms-iou", type=IOU, default=NMS_IOU,
+                     help=f"per-class rotated-BEV NMS at this IoU (default: the runtime's, {NMS_IOU})")
     nms.add_argument("--no-nms", action="store_true", help="no NMS: every peak the graph keeps")
 
 
 def _nms_iou(args: argparse.Namespace) -> float | None:
-    """The NMS IoU that --nms-iou / --no-nms ask for: theirs, None, or the runtime's default."""
-    from lef_runtime.postprocess import NMS_IOU
-
-    return None if args.no_nms else NMS_IOU if args.nms_iou is None else args.nms_iou
+    """The NMS IoU that --nms-iou / --no-nms ask for (None: no NMS)."""
+    return None if args.no_nms else args.nms_iou
 
 
 def _add_eval(p: argparse.ArgumentParser) -> None:
