@@ -1,9 +1,7 @@
 #!/usr/bin/env bash
-# The axis-head pair of results/model_card.md ("The axis-head pair, 5,500 steps"), as it ran: trained and
-# measured, not shipped yet (the golden parity test fails on two near-tie frames with these weights).
-# It continues experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About
-# 3.3 hours at one thread a run on this project's 2-core CPU. The weights are checkpoints/lef_ax3.pt and
-# checkpoints/single_ax3.pt (`lef ship --alphas 0.25,0.25,0.25 --refine`).
+# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 5,500 steps after
+# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 3.3 hours at one
+# thread a run on this project's 2-core CPU; with train_shipped.sh about 9 hours in all.
 set -euo pipefail
 
 # 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
@@ -27,6 +25,8 @@ lef train -o runs/single_ax3 --fusion none --init runs/single_ax/last.pt --seed 
 lef train -o runs/lef_ax3 --init runs/lef_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 --rotate-share 0.5 --threads 1
 wait
 
-# 7. The weights, as they lie in checkpoints/ (alpha chosen by lef diagnose --alphas on seeds 4-5).
-lef ship --checkpoint runs/lef_ax3/last.pt -o checkpoints/lef_ax3.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax3/last.pt -o checkpoints/single_ax3.pt --alphas 0.25,0.25,0.25 --refine
+# 7. The shipped weights (alpha chosen by lef diagnose --alphas on seeds 4-5) and the bundled graph.
+lef ship --checkpoint runs/lef_ax3/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax3/last.pt -o model_src/lef_model/weights/lef_single.pt \
+  --alphas 0.25,0.25,0.25 --refine
+lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx

@@ -16,6 +16,8 @@ from .backbone import Block, Level
 from .config import ModelConfig
 from .sparse import lookup, pick, take
 
+SHARPNESS = 50.0  # per unit of foreground logit: how sharply a shared cell follows its best seed
+
 
 class Diffusion(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
@@ -27,10 +29,11 @@ class Diffusion(nn.Module):
         self.block = Block(cfg)
 
     def cells(self, coords: Tensor, valid: Tensor, index: Tensor, seg_logits: Tensor
-              ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """The seeds and the new cells: seed tokens (F,), seed validity (F,), new cells (n, 2), the
-        candidate each came from (n,) (seed * k^2 + offset), and the count of wanted new cells (1,)
-        before the capacity cut (more than `diffusion_capacity`: an overflow)."""
+              ) -> tuple[Tensor, Tensor, Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
+        """The seeds and the new cells: seed tokens (F,), seed validity (F,), new cells (n, 2), and every
+        candidate that reaches a kept new cell as (candidate (m,) = seed * k^2 + offset, its new cell in
+        [0, n) (m,), its weight (m,)), then the count of wanted new cells (1,) before the capacity cut
+        (more than `diffusion_capacity`: an overflow). The weights of a cell's candidates sum to 1."""
         cfg, g = self.cfg, self.cfg.grid
         k, t = cfg.diffusion_kernel, coords.shape[0]
         n_seeds = cfg.diffusion_seeds
@@ -42,23 +45,36 @@ class Diffusion(nn.Module):
         dr, dc = step.repeat_interleave(k), step.repeat(k)  # (k^2,), row-major offsets
         rows = take(coords[:, 0], seed)[:, None] + dr  # (F, k^2)
         cols = take(coords[:, 1], seed)[:, None] + dc
-        n_cells = g.rows * g.cols
         inside = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
         empty = lookup(index, rows, cols, (g.rows, g.cols)) >= t
-        wanted = (seed_ok[:, None] & inside & empty).reshape(-1)
-        cell = pick(wanted, (rows * g.cols + cols).reshape(-1), n_cells)  # unwanted: past the grid
-        # One candidate per cell: sorted by (cell, candidate), the first of each run of equal cells is
-        # the one from the most confident seed (seeds come best first).
-        n = cell.shape[0]
-        order = torch.argsort(cell * n + torch.arange(n, device=cell.device))
+        wanted = torch.nonzero((seed_ok[:, None] & inside & empty).reshape(-1))[:, 0]  # candidates (w,)
+        cell = (rows * g.cols + cols).reshape(-1)[wanted]
+        # Sorted by (cell, candidate): each run of equal cells is one new cell, its first candidate the
+        # most confident seed's; the cells are kept best seed first under the capacity.
+        order = torch.argsort(cell * wanted.shape[0] + torch.arange(wanted.shape[0], device=cell.device))
         ordered = cell[order]
-        first = torch.cat([ordered[:1] < n_cells, (ordered[1:] != ordered[:-1]) & (ordered[1:] < n_cells)])
-        chosen = order[torch.nonzero(first)[:, 0]]
-        count = chosen.shape[0] + torch.zeros(1, dtype=torch.int64, device=cell.device)
-        chosen = torch.sort(chosen).values[: cfg.diffusion_capacity]  # best seeds first under the cap
-        new_cell = cell[chosen]
+        first = torch.cat([torch.ones_like(ordered[:1], dtype=torch.bool), ordered[1:] != ordered[:-1]])
+        run = torch.cumsum(first.to(torch.int64), 0) - 1  # (w,) the new cell of each sorted candidate
+        starts = torch.nonzero(first)[:, 0]  # (u,) where each cell's run starts
+        leader = order[starts]  # (u,) the first candidate of each cell
+        count = leader.shape[0] + torch.zeros(1, dtype=torch.int64, device=cell.device)
+        rank = torch.argsort(torch.argsort(leader))  # (u,) each cell's place in best-seed-first order
+        kept = torch.sort(leader).values[: cfg.diffusion_capacity]
+        new_cell = cell[kept]
+        # A cell reached by several seeds takes a blend of their proposals, weighted by
+        # exp(SHARPNESS * (logit - the best logit)): in effect the most confident seed's, but two seeds
+        # whose scores are equal to 1e-7 (as often happens a few cells apart) blend evenly instead of
+        # swapping with another library's rounding.
+        logit = take(seg_logits, take(seed, wanted[order] // (k * k)))
+        best = take(logit, take(starts, run))  # the cell's first (most confident) candidate's
+        weight = torch.exp(SHARPNESS * (logit - best))
+        target = take(rank, run)
+        inside_cap = target < cfg.diffusion_capacity
+        target = pick(inside_cap, target, kept.shape[0])  # the cut ones: a trash row
+        total = weight.new_zeros(kept.shape[0] + 1).index_add(0, target, weight)
+        weight = weight / take(total, target)
         new_coords = torch.stack([new_cell // g.cols, new_cell % g.cols], dim=1)
-        return seed, seed_ok, new_coords, chosen, count
+        return seed, seed_ok, new_coords, (wanted[order], target, weight), count
 
     def forward(self, x: Tensor, coords: Tensor, valid: Tensor, index: Tensor, seg_logits: Tensor
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -66,10 +82,12 @@ class Diffusion(nn.Module):
         count (1,). The first T rows are the old tokens (the seeds refined), then the n new ones."""
         cfg = self.cfg
         k2 = cfg.diffusion_kernel**2
-        seed, seed_ok, new_coords, chosen, count = self.cells(coords, valid, index, seg_logits)
+        seed, seed_ok, new_coords, (candidate, target, weight), count = self.cells(coords, valid, index,
+                                                                                   seg_logits)
         seed_x = take(x, seed)
-        new_x = take(seed_x, chosen // k2) + take(self.offset, chosen % k2)
+        proposal = take(seed_x, candidate // k2) + take(self.offset, candidate % k2)
         n_seeds, n_new = seed.shape[0], new_coords.shape[0]
+        new_x = x.new_zeros(n_new + 1, x.shape[1]).index_add(0, target, proposal * weight[:, None])[:n_new]
         sub_coords = torch.cat([take(coords, seed), new_coords, new_coords.new_zeros(1, 2)])
         sub_valid = torch.cat([seed_ok, seed_ok.new_ones(n_new), seed_ok.new_zeros(1)])
         sub_x = torch.cat([seed_x, new_x, new_x.new_zeros(1, x.shape[1])])

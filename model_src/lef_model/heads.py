@@ -94,26 +94,27 @@ def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tenso
               ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Local-maximum suppression and top-M: boxes (M, 7), scores (M,), labels (M,) int32, valid (M,).
 
-    regress(tokens (M,)) -> the box regression (M, 8) of those tokens: the rows of a dense regression,
+    regress(tokens (n,)) -> the box regression (n, 8) of those tokens: the rows of a dense regression,
     or the regression head run on the M tokens alone (the same rows, 56x fewer at the default sizes).
-    With iou(tokens (M,)) -> IoU logits (M,), the score of the M peaks is rectified to
-    heat^(1 - a) * iou^a, a = alpha[class] (AFDetV2), so the best-placed of two peaks ranks first; the
-    outputs are then in no particular order."""
+    With iou(tokens (n,)) -> IoU logits (n,), every peak's score is rectified to heat^(1 - a) * iou^a,
+    a = alpha[class] (AFDetV2), so the best-placed of two peaks ranks first, and the top M are cut by that
+    final score: a box left out scores at most the lowest kept one, whichever library ran the graph. The
+    IoU runs only on the peaks that can pass `min_score` (heat^(1 - a) > min_score, since iou <= 1)."""
     m = grid.max_boxes
     classes = heat_logits.shape[1]
     scores = mask_rows(torch.sigmoid(heat_logits), valid)
-    peak = local_maxima(scores, coords, index, (grid.rows, grid.cols))
-    flat = (scores * peak.to(scores.dtype)).reshape(-1)
-    top, idx = torch.topk(torch.cat([flat, flat.new_zeros(m)]), m)  # zeros: fewer than M candidates
+    scores = scores * local_maxima(scores, coords, index, (grid.rows, grid.cols)).to(scores.dtype)
+    if iou is not None:
+        a = torch.tensor(alpha, dtype=scores.dtype, device=scores.device)  # (C,)
+        bound = scores.clamp(min=0.0) ** (1.0 - a)  # the rescored score with a perfect IoU
+        candidate = torch.nonzero((bound > min_score).any(dim=1))[:, 0]  # tokens; data-dependent count
+        rows = torch.sigmoid(iou(candidate))[:, None] ** a * bound[candidate]  # (n, C)
+        scores = torch.zeros_like(scores).index_copy(0, candidate, rows)
+    top, idx = torch.topk(torch.cat([scores.reshape(-1), scores.new_zeros(m)]), m)  # zeros: < M peaks
     token = (idx // classes).clamp(max=coords.shape[0] - 1)
     keep = top > min_score
     boxes = decode_boxes(grid, coords[token], regress(token))
-    label = idx % classes
-    if iou is not None:
-        a = torch.tensor(alpha, dtype=top.dtype, device=top.device)[label]
-        top = top.clamp(min=0.0) ** (1.0 - a) * torch.sigmoid(iou(token)) ** a
-        keep = top > min_score
-    labels = (label * keep.to(idx.dtype)).to(torch.int32)
+    labels = ((idx % classes) * keep.to(idx.dtype)).to(torch.int32)
     return mask_rows(boxes, keep), top * keep.to(top.dtype), labels, keep
 
 

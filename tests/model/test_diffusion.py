@@ -3,11 +3,15 @@ that rank the better-placed box first."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 from lef_model.config import ModelConfig
+from lef_model.diffusion import Diffusion
 from lef_model.heads import top_boxes
 from lef_model.model import LEF
+from lef_model.sparse import cell_ids, index_map
 from lef_runtime import contract as c
 from model_fixtures import frame_inputs, random_points, small_config
 
@@ -100,3 +104,55 @@ def test_the_rectified_score_ranks_the_better_placed_of_two_equal_peaks_first():
     got = {round(float(s), 4) for s in scores[keep]}
     assert got == {round(0.5**0.5 * 0.9**0.5, 4), round(0.5**0.5 * 0.2**0.5, 4)}
     assert int(labels[keep][0]) == 0
+
+
+def _two_seeds(cfg: ModelConfig, first: float, second: float) -> dict[tuple[int, int], torch.Tensor]:
+    """Diffusion on two foreground tokens at (5, 5) and (5, 9), features 1 and -1, with these foreground
+    logits and no offset embedding: each new cell's features."""
+    g = cfg.grid
+    coords = torch.tensor([[5, 5], [5, 9], [0, 0]])
+    valid = torch.tensor([True, True, False])
+    index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
+    diffusion = Diffusion(cfg)
+    torch.nn.init.zeros_(diffusion.offset)
+    x = torch.tensor([[1.0], [-1.0], [0.0]]).expand(-1, cfg.d_model)
+    seed, _, new_coords, (candidate, target, weight), _ = diffusion.cells(
+        coords, valid, index, torch.tensor([first, second, -9.0]))
+    proposal = x[seed[candidate // cfg.diffusion_kernel**2]]
+    new_x = torch.zeros(len(new_coords) + 1, cfg.d_model).index_add(0, target, proposal * weight[:, None])
+    return {tuple(rc): new_x[i, 0] for i, rc in enumerate(new_coords.tolist())}
+
+
+def test_a_cell_two_seeds_share_follows_the_more_confident_and_blends_near_ties():
+    """Two seeds four cells apart share the cells between them: a clearly more confident seed gives them
+    its features, and two near-equal scores blend evenly, so that the order in which another library's
+    rounding puts them cannot swap the features (a near-tie of 1e-7 moved a history token by 6e-3)."""
+    cfg = small_config(diffusion_kernel=9)
+    clear = _two_seeds(cfg, 2.0, 1.0)
+    assert float(clear[(5, 7)]) > 0.999 and float(clear[(5, 3)]) == 1.0 and float(clear[(5, 11)]) == -1.0
+    tie, swapped = _two_seeds(cfg, 1.5 + 1e-7, 1.5), _two_seeds(cfg, 1.5, 1.5 + 1e-7)
+    assert abs(float(tie[(5, 7)])) < 1e-4
+    assert max(abs(float(tie[k] - swapped[k])) for k in tie) < 1e-4
+
+
+def test_the_top_m_boxes_are_cut_by_the_rescored_score():
+    """Three peaks and room for two: the peak with the lowest heatmap score but a near-perfect IoU outranks
+    a higher one with a poor IoU, so a library that orders the heatmap's near-ties differently cannot
+    change which boxes are kept."""
+    cfg = small_config()
+    g = replace(cfg.grid, max_boxes=2)
+    coords = torch.tensor([[2, 2], [10, 10], [2, 10], [0, 0]])
+    valid = torch.tensor([True, True, True, False])
+    heat = torch.full((4, 3), -9.0)
+    heat[:3, 0] = torch.logit(torch.tensor([0.6, 0.5, 0.4]))
+    iou = torch.logit(torch.tensor([0.9, 0.1, 0.95, 0.5]))
+    index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
+    boxes, scores, _, keep = top_boxes(g, heat, lambda t: torch.zeros(len(t), 8), coords, valid, index,
+                                       0.05, lambda t: iou[t], (0.5, 0.5, 0.5))
+    assert bool(keep.all())
+    want = [0.6**0.5 * 0.9**0.5, 0.4**0.5 * 0.95**0.5]
+    torch.testing.assert_close(scores, torch.tensor(want))
+    centres = {(round(float(x), 2), round(float(y), 2)) for x, y in boxes[:, :2].tolist()}
+    cell = g.voxel_size
+    assert centres == {(round(g.x_min + 2.5 * cell, 2), round(g.y_min + 2.5 * cell, 2)),
+                       (round(g.x_min + 10.5 * cell, 2), round(g.y_min + 2.5 * cell, 2))}
