@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 5,500 steps after
-# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 3.3 hours at one
-# thread a run on this project's 2-core CPU; with train_shipped.sh about 9 hours in all.
+# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 8,500 steps after
+# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 5.1 hours at one
+# thread a run, two runs side by side, on this project's 2-core CPU; with train_shipped.sh about 10.6
+# hours in all.
 set -euo pipefail
 
 # 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
@@ -25,8 +26,16 @@ lef train -o runs/single_ax3 --fusion none --init runs/single_ax/last.pt --seed 
 lef train -o runs/lef_ax3 --init runs/lef_ax/last.pt --seed 6 --steps 3500 --lr 5e-4 --rotate-share 0.5 --threads 1
 wait
 
-# 7. The shipped weights (alpha chosen by lef diagnose --alphas on seeds 4-5) and the bundled graph.
-lef ship --checkpoint runs/lef_ax3/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax3/last.pt -o model_src/lef_model/weights/lef_single.pt \
+# 7. Both 3,000 steps more on new sequences (--seed 7), the same samples and steps for both (LEF 107
+#    minutes, the single-frame run 81, side by side and beside other work).
+lef train -o runs/single_ax4 --fusion none --init runs/single_ax3/last.pt --seed 7 --steps 3000 --lr 5e-4 \
+  --rotate-share 0.5 --threads 1 &
+lef train -o runs/lef_ax4 --init runs/lef_ax3/last.pt --seed 7 --steps 3000 --lr 5e-4 --rotate-share 0.5 --threads 1
+wait
+
+# 8. The shipped weights (alpha 0.25, chosen by lef diagnose --alphas on seeds 4-5 for step 6's weights)
+#    and the bundled graph.
+lef ship --checkpoint runs/lef_ax4/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax4/last.pt -o model_src/lef_model/weights/lef_single.pt \
   --alphas 0.25,0.25,0.25 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
