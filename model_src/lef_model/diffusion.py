@@ -58,8 +58,10 @@ class Diffusion(nn.Module):
         starts = torch.nonzero(first)[:, 0]  # (u,) where each cell's run starts
         leader = order[starts]  # (u,) the first candidate of each cell
         count = leader.shape[0] + torch.zeros(1, dtype=torch.int64, device=cell.device)
-        rank = torch.argsort(torch.argsort(leader))  # (u,) each cell's place in best-seed-first order
-        kept = torch.sort(leader).values[: cfg.diffusion_capacity]
+        by_seed = torch.argsort(leader)  # the cells, best seed first
+        places = torch.arange(by_seed.shape[0], device=cell.device)
+        rank = torch.empty_like(by_seed).scatter(0, by_seed, places)  # (u,) each cell's place in that order
+        kept = leader[by_seed][: cfg.diffusion_capacity]
         new_cell = cell[kept]
         # A cell reached by several seeds takes a blend of their proposals, weighted by
         # exp(SHARPNESS * (logit - the best logit)): in effect the most confident seed's, but two seeds

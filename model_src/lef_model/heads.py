@@ -106,7 +106,7 @@ def top_boxes(grid: Grid, heat_logits: Tensor, regress: Callable[[Tensor], Tenso
     scores = scores * local_maxima(scores, coords, index, (grid.rows, grid.cols)).to(scores.dtype)
     if iou is not None:
         a = torch.tensor(alpha, dtype=scores.dtype, device=scores.device)  # (C,)
-        bound = scores.clamp(min=0.0) ** (1.0 - a)  # the rescored score with a perfect IoU
+        bound = scores ** (1.0 - a)  # the rescored score with a perfect IoU (scores >= 0)
         candidate = torch.nonzero((bound > min_score).any(dim=1))[:, 0]  # tokens; data-dependent count
         rows = torch.sigmoid(iou(candidate))[:, None] ** a * bound[candidate]  # (n, C)
         scores = torch.zeros_like(scores).index_copy(0, candidate, rows)

@@ -15,7 +15,7 @@ from .geometry import wrap_angle
 from .iou import bev_iou
 
 # the runtime's default per-class rotated-BEV NMS IoU: on the bundled model's held-out seeds it adds
-# 1.1 vehicle LEVEL_1 3D AP, and moves pedestrians and cyclists by 0.1 and 0.0 (results/model_card.md)
+# 0.7 vehicle LEVEL_1 3D AP, and moves pedestrians and cyclists by 0.1 (results/model_card.md)
 NMS_IOU = 0.1
 
 
