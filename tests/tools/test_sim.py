@@ -276,3 +276,9 @@ def test_each_sensor_preset_casts_its_beams_from_its_mounting_height(name):
 def test_an_unknown_sensor_preset_is_refused_naming_the_known_ones():
     with pytest.raises(ValueError, match="hdl64e"):
         sensor_preset("hdl65")
+
+
+def test_the_sim64_preset_is_the_simulators_own_sensor():
+    """`sim64` lets a training mix keep the default sensor: the same returns as SimConfig()'s."""
+    own = simulate_sequence(3, 1).frames[0].points
+    assert np.array_equal(simulate_sequence(3, 1, sensor_preset("sim64")).frames[0].points, own)

@@ -123,8 +123,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "along which most vehicles point")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
     p.add_argument("--sensors", type=_sensor_names, default=(),
-                   help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c "
-                   f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: the simulator's own 64-beam sensor)")
+                   help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c; a name "
+                   "given twice is drawn twice as often "
+                   f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: sim64, the simulator's own sensor)")
 
 
 def _odd_kernel(text: str) -> int:

@@ -84,6 +84,12 @@ SENSOR_PRESETS["av2_2x_vlp32c"] = {**SENSOR_PRESETS["vlp32c"], "elevations_deg":
 # every preset tilts its ground by up to 1.5 degrees a sequence.
 for _preset in SENSOR_PRESETS.values():
     _preset["max_tilt_deg"] = 1.5
+# The simulator's own 64-beam sensor (SimConfig's defaults, flat ground) as a preset, so that a training mix
+# can keep it: `lef train --sensors sim64,sim64,hdl64e` draws it for two sequences in three.
+_OWN = SimConfig()
+SENSOR_PRESETS["sim64"] = {"elevations_deg": tuple(_OWN.beam_elevations_deg().tolist()),
+                           "azimuth_steps": _OWN.azimuth_steps, "sensor_height": _OWN.sensor_height,
+                           "max_range": _OWN.max_range, "max_tilt_deg": _OWN.max_tilt_deg}
 
 
 def sensor_preset(name: str, **overrides) -> SimConfig:
