@@ -55,6 +55,7 @@ class TrainConfig:
     stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
     # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
     sensors: tuple[str, ...] = ()
+    parked_rows: float = 0.0  # SimConfig.parked_row_share of every training sequence (0: the validation's)
     # a checkpoint whose weights start a new run (not a resumed one), matched by name (LEF from the
     # single-frame model: the fusion stage stays fresh and starts as the identity); "" = random
     init: str = ""
@@ -74,6 +75,8 @@ class TrainConfig:
             raise InputError("rotate", "degrees in [0, 180]", repr(self.rotate))
         if not 0.0 <= self.rotate_share <= 1.0:
             raise InputError("rotate_share", "a share in [0, 1]", repr(self.rotate_share))
+        if not 0.0 <= self.parked_rows <= 1.0:
+            raise InputError("parked_rows", "a share in [0, 1]", repr(self.parked_rows))
         if self.targets not in TARGETS:
             raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
@@ -93,11 +96,11 @@ class TrainConfig:
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
         """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
-        or None (the simulator's own sensor)."""
+        or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper."""
         if not self.sensors:
-            return None
+            return replace(SimConfig(), parked_row_share=self.parked_rows) if self.parked_rows else None
         pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
-        return sensor_preset(self.sensors[pick])
+        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows)
 
     def crop_model(self) -> ModelConfig:
         """The model config trained on: the deployed one on the crop grid."""

@@ -152,6 +152,11 @@ def test_training_sequences_draw_their_lidar_from_the_named_presets(tmp_path):
     assert load_checkpoint(tmp_path / "last.pt")[1]["train_config"]["sensors"] == ["os1_64"]
     with pytest.raises(InputError, match="sensors"):
         replace(cfg, sensors=("hdl65",))
+    rows = replace(cfg, parked_rows=0.3)  # the kerbs of every drawn sensor's world and of the simulator's own
+    assert rows.sequence_sim(1_000_003).parked_row_share == 0.3
+    assert replace(_tiny_train_config(1), parked_rows=0.3).sequence_sim(5).parked_row_share == 0.3
+    with pytest.raises(InputError, match="parked_rows"):
+        replace(cfg, parked_rows=2.0)
 
 
 def test_a_run_can_start_from_another_models_weights_matched_by_name(tmp_path):

@@ -126,6 +126,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c; a name "
                    "given twice is drawn twice as often "
                    f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: sim64, the simulator's own sensor)")
+    p.add_argument("--parked-rows", type=_number(float, 0.0, 1.0), default=0.0,
+                   help="the share of kerbs in the training world lined with parked cars bumper to bumper, "
+                   "as on city streets (default 0: the validation world's scattered parking)")
 
 
 def _odd_kernel(text: str) -> int:
@@ -160,7 +163,8 @@ def _run_train(args: argparse.Namespace) -> int:
                                                  local_conv=args.local_conv, heading=args.heading),
                       seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
-                      sensors=args.sensors, init=args.init, corner_weight=args.corner_weight,
+                      sensors=args.sensors, parked_rows=args.parked_rows, init=args.init,
+                      corner_weight=args.corner_weight,
                       targets=args.targets, rotate=args.rotate,
                       rotate_share=args.rotate_share)
     if args.steps is not None:

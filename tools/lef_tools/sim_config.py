@@ -25,6 +25,9 @@ class SimConfig:
     max_tilt_deg: float = 0.0
     frame_rate: float = 10.0  # Hz
     parked_per_100m: float = 8.0  # parked vehicles per 100 m of road, both kerbs together
+    # the share of kerbs lined bumper to bumper instead (gaps of 0.8-2.5 m), as on city streets: the
+    # labelled Argoverse 2 sweep has 8 cars in 40 m along one kerb; 0 (the validation world) draws nothing
+    parked_row_share: float = 0.0
     vehicles_per_100m: float = 2.5  # moving vehicles per 100 m of each traffic lane
     large_share: float = 0.35  # share of vehicles longer than 7 m (trucks, buses, trailers)
     cyclists_per_100m: float = 2.0  # both bike lanes together
@@ -38,6 +41,8 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not 0 <= self.max_tilt_deg <= 10:
             raise ValueError(f"max_tilt_deg must lie in [0, 10], got {self.max_tilt_deg}")
+        if not 0 <= self.parked_row_share <= 1:
+            raise ValueError(f"parked_row_share must lie in [0, 1], got {self.parked_row_share}")
         if not 0 <= self.beam_dropout < 1:
             raise ValueError(f"beam_dropout must lie in [0, 1), got {self.beam_dropout}")
         for name in ("max_range", "sensor_height", "frame_rate"):

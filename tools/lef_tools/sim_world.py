@@ -270,12 +270,14 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
     def near_crossing(s: float, clear: float) -> bool:
         return any(abs(s - sx) < clear for sx in crossings)
 
-    def fill_lane(lane: int, flow: int, per_100m: float, parked: bool, u_to: float) -> None:
-        """Vehicles along a lane with random gaps; a wobble bounded by the gaps keeps them apart."""
+    def fill_lane(lane: int, flow: int, per_100m: float, parked: bool, u_to: float,
+                  row: bool = False) -> None:
+        """Vehicles along a lane with random gaps (0.8-2.5 m in a `row`); a wobble bounded by the gaps keeps
+        them apart."""
         u = rng.exponential(100 / per_100m)
         while u < u_to:
             parts, extent = _vehicle(rng, config.large_share, parked)
-            gap = 2.0 + rng.exponential(100 / per_100m)
+            gap = rng.uniform(0.8, 2.5) if row else 2.0 + rng.exponential(100 / per_100m)
             centre = u + extent[0] / 2
             road_side = lanes[lane].road_s is not None
             if not (parked and road_side and near_crossing(lanes[lane].s_of_u(centre), cross_half + 5)):
@@ -287,7 +289,8 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
     # Parked vehicles on both kerbs, facing the traffic of their side.
     for d, reverse in ((-w / 2 - 2.6, False), (left_edge + 2.6, True)):
         lane = add_lane(_offset(road, d, reverse))
-        fill_lane(lane, 0, config.parked_per_100m / 2, True, lanes[lane].length)
+        row = config.parked_row_share > 0 and rng.random() < config.parked_row_share  # no draw at 0
+        fill_lane(lane, 0, config.parked_per_100m / 2, True, lanes[lane].length, row)
 
     # Moving traffic: the ego lane holds a leader and a follower on the ego's own flow; the other lanes
     # have flows of their own, so they overtake and are overtaken.
