@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 8,500 steps after
-# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 5.1 hours at one
-# thread a run, two runs side by side, on this project's 2-core CPU; with train_shipped.sh about 10.6
+# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 12,500 steps after
+# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 6.5 hours at one
+# thread a run, two runs side by side, on this project's 2-core CPU; with train_shipped.sh about 12
 # hours in all.
 set -euo pipefail
 
@@ -33,9 +33,22 @@ lef train -o runs/single_ax4 --fusion none --init runs/single_ax3/last.pt --seed
 lef train -o runs/lef_ax4 --init runs/lef_ax3/last.pt --seed 7 --steps 3000 --lr 5e-4 --rotate-share 0.5 --threads 1
 wait
 
-# 8. The shipped weights (alpha 0.25, chosen by lef diagnose --alphas on seeds 4-5 for step 6's weights)
+# 8. Both 4,000 steps more on new sequences (--seed 8) in a world closer to real LiDAR: half of the
+#    sequences keep the simulator's own sensor (sim64), the others draw one of the labelled real datasets'
+#    sensors (Argoverse 2, KITTI, nuScenes), and 30 % of the kerbs are lined with parked cars bumper to
+#    bumper. The same samples and steps for both (LEF 85 minutes, the single-frame run 62, side by side).
+#    They ran with --init model_src/lef_model/weights/lef.pt (and lef_single.pt): the same weights, as
+#    step 7's runs shipped them.
+S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
+lef train -o runs/single_ax5 --fusion none --init runs/single_ax4/last.pt --seed 8 --steps 4000 --lr 5e-4 \
+  --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 &
+lef train -o runs/lef_ax5 --init runs/lef_ax4/last.pt --seed 8 --steps 4000 --lr 5e-4 --rotate-share 0.5 \
+  --sensors $S --parked-rows 0.3 --threads 1
+wait
+
+# 9. The shipped weights (alpha 0.25, chosen by lef diagnose --alphas on seeds 4-5 for step 6's weights)
 #    and the bundled graph.
-lef ship --checkpoint runs/lef_ax4/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax4/last.pt -o model_src/lef_model/weights/lef_single.pt \
+lef ship --checkpoint runs/lef_ax5/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax5/last.pt -o model_src/lef_model/weights/lef_single.pt \
   --alphas 0.25,0.25,0.25 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
