@@ -98,7 +98,7 @@ class TrainConfig:
         """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
         or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper."""
         if not self.sensors:
-            return replace(SimConfig(), parked_row_share=self.parked_rows) if self.parked_rows else None
+            return SimConfig(parked_row_share=self.parked_rows) if self.parked_rows else None
         pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
         return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows)
 
