@@ -77,6 +77,9 @@ class ModelConfig:
             raise ValueError("coarse_capacity needs one entry per stride after the first")
         if self.diffusion_kernel and self.diffusion_kernel % 2 == 0:
             raise ValueError(f"diffusion_kernel must be odd (or 0 = off), got {self.diffusion_kernel}")
+        if self.diffusion_kernel and min(self.diffusion_seeds, self.diffusion_capacity) < 1:
+            raise ValueError(f"diffusion_seeds and diffusion_capacity must be at least 1, got "
+                             f"{self.diffusion_seeds} and {self.diffusion_capacity}")
         if self.local_conv and (self.local_conv % 2 == 0 or len(self.stage_blocks) < 3):
             raise ValueError(f"local_conv must be odd (or 0 = off) and needs a stride-4 stage, got "
                              f"{self.local_conv} with {len(self.stage_blocks)} strides")

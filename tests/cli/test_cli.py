@@ -223,6 +223,7 @@ def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx
     assert report["results"]["config"]["num_frames"] == 3
     assert report["settings"]["seeds"] == [3] and report["settings"]["frames"] == 3
     assert [s["seed"] for s in report["sequences"]] == [3]
+    assert 0 <= report["sequences"][0]["diffusion_overflow_frames"] <= 3  # how often diffusion overflowed
     assert json.loads(out.read_text()) == report
 
 

@@ -109,6 +109,12 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
     assert not load_checkpoint(tmp_path / "plain.pt")[0].cfg.refine
     ship(tmp_path / "plain.pt", tmp_path / "again.pt", refine=True)
     assert load_checkpoint(tmp_path / "again.pt")[0].cfg.refine
+    ship(tmp_path / "last.pt", tmp_path / "lean.pt", diffusion_seeds=256, diffusion_capacity=1024)
+    lean = load_checkpoint(tmp_path / "lean.pt")[0].cfg
+    assert (lean.diffusion_seeds, lean.diffusion_capacity, lean.refine) == (256, 1024, trained.cfg.refine)
+    with pytest.raises(ValueError, match="diffusion_capacity"):
+        ship(tmp_path / "last.pt", tmp_path / "broken.pt", diffusion_capacity=0)
+    assert not (tmp_path / "broken.pt").exists()
 
 
 def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):

@@ -137,6 +137,9 @@ def frame_stats(diagnostics: Sequence[Diagnostics], detection_counts: Sequence[i
         "history_tokens_per_frame": spread([d.history_size for d in diagnostics]),
         "pillars_per_frame": spread([d.pillars for d in diagnostics]),
         "points_per_frame": spread([d.points_in for d in diagnostics]),
+        # cells the voxel diffusion wanted beyond its capacity (left without a token), and how often
+        "diffusion_overflow_per_frame": spread([d.diffusion_overflow for d in diagnostics]),
+        "diffusion_overflow_frames": sum(d.diffusion_overflow > 0 for d in diagnostics),
     }
 
 
@@ -177,6 +180,10 @@ def format_stats(stats: dict) -> str:
         f"{'history tokens/frame':<24}mean {number(h['mean'])}",
         f"{'pillars/frame':<24}mean {number(p['mean'])} (max {number(p['max'], 0)})",
     ]
+    if "diffusion_overflow_frames" in stats:  # results written before it lack it
+        o = stats["diffusion_overflow_per_frame"]
+        lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} of {stats['frames']} "
+                     f"frames, mean {number(o['mean'])} cells (max {number(o['max'], 0)})")
     return "\n".join(lines)
 
 
