@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 12,500 steps after
-# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 6.5 hours at one
-# thread a run, two runs side by side, on this project's 2-core CPU; with train_shipped.sh about 12
-# hours in all.
+# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 16,500 steps after
+# experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 6.5 hours for
+# steps 4-9 at one thread a run, two runs side by side, on this project's 2-core CPU, and about 2 more
+# for step 10 (its LEF run's last 2,700 steps took 76 min).
 set -euo pipefail
 
 # 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
@@ -46,9 +46,22 @@ lef train -o runs/lef_ax5 --init runs/lef_ax4/last.pt --seed 8 --steps 4000 --lr
   --sensors $S --parked-rows 0.3 --threads 1
 wait
 
-# 9. The shipped weights (alpha 0.25, chosen by lef diagnose --alphas on seeds 4-5 for step 6's weights)
-#    and the bundled graph.
-lef ship --checkpoint runs/lef_ax5/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax5/last.pt -o model_src/lef_model/weights/lef_single.pt \
+# 9. The previous release (alpha 0.25, chosen by lef diagnose --alphas on seeds 4-5 for step 6's weights):
+#    lef ship --checkpoint runs/lef_ax5/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25
+#    --refine, the same for runs/single_ax5 -> lef_single.pt, then lef export as in step 11.
+
+# 10. 4,000 steps more for both in the same world, on new sequences. They ran from step 9's shipped
+#     files (the same weights as runs/*_ax5/last.pt), stopped at LEF 1,300 / single 1,900 at the end of
+#     a session and resumed in the next (a run folder with last.pt resumes and ignores --init).
+lef train -o runs/single_ax6 --fusion none --init runs/single_ax5/last.pt --seed 9 --steps 4000 --lr 5e-4 \
+  --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 &
+lef train -o runs/lef_ax6 --init runs/lef_ax5/last.pt --seed 9 --steps 4000 --lr 5e-4 --rotate-share 0.5 \
+  --sensors $S --parked-rows 0.3 --threads 1
+wait
+
+# 11. The shipped weights (alpha 0.25, re-checked on seeds 4-5 for step 8's LEF weights) and the bundled
+#     graph. Step 10's weights were chosen over step 8's on seeds 4-5 (results/validation_lef.json).
+lef ship --checkpoint runs/lef_ax6/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax6/last.pt -o model_src/lef_model/weights/lef_single.pt \
   --alphas 0.25,0.25,0.25 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
