@@ -229,9 +229,9 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
                    help="refit the vehicle boxes' heading and centre to their points inside the graph "
                    "(no weights, so it turns on for any model; default: the checkpoint's, off for models "
                    "from before it)")
-    p.add_argument("--diffusion-seeds", type=int, default=None,
+    p.add_argument("--diffusion-seeds", type=COUNT, default=None,
                    help="foreground tokens the voxel diffusion grows from (default: the checkpoint's)")
-    p.add_argument("--diffusion-capacity", type=int, default=None,
+    p.add_argument("--diffusion-capacity", type=COUNT, default=None,
                    help="new cells the voxel diffusion may add a frame (default: the checkpoint's; fewer "
                    "is faster and may cost accuracy: docs/performance.md)")
 
