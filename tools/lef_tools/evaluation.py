@@ -182,8 +182,8 @@ def format_stats(stats: dict) -> str:
     ]
     if "diffusion_overflow_frames" in stats:  # results written before it lack it
         o = stats["diffusion_overflow_per_frame"]
-        lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} of {stats['frames']} "
-                     f"frames, mean {number(o['mean'])} cells (max {number(o['max'], 0)})")
+        lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} frames, "
+                     f"mean {number(o['mean'])} cells (max {number(o['max'], 0)})")
     return "\n".join(lines)
 
 
