@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The voxel diffusion's speed lever (docs/performance.md): the same weights shipped with fewer seeds or
-# a smaller new-cell capacity, each exported, evaluated on the model card's validation seeds and benched.
+# a smaller new-cell capacity, each exported, evaluated on the model card's held-out seeds 0-3 and benched.
 #   bash experiments/diffusion_sweep.sh WEIGHTS OUT_DIR "SEEDS:CAPACITY ..."
-# e.g. bash experiments/diffusion_sweep.sh model_src/lef_model/weights/lef.pt results/diffusion_sweep \
-#        "1024:4096 1024:3072 1024:2048 512:2048"
+# e.g. bash experiments/diffusion_sweep.sh model_src/lef_model/weights/lef.pt /tmp/sweep \
+#        "1024:4096 512:4096 512:2048 1024:2048"
 set -euo pipefail
 weights=$1 out=$2 variants=$3
 mkdir -p "$out"
 for v in $variants; do
-  seeds=${v%%:*} capacity=${v##*:} name=s${v%%:*}_c${v##*:}
+  seeds=${v%%:*} capacity=${v##*:}
+  name=s${seeds}_c${capacity}
   lef ship --checkpoint "$weights" -o "$out/$name.pt" --diffusion-seeds "$seeds" --diffusion-capacity "$capacity"
   lef export --checkpoint "$out/$name.pt" -o "$out/$name.onnx" --parity-frames 1
   lef eval --model "$out/$name.onnx" --seeds 0-3 --frames 40 --score-threshold 0.05 --threads 1 \

@@ -180,10 +180,9 @@ def format_stats(stats: dict) -> str:
         f"{'history tokens/frame':<24}mean {number(h['mean'])}",
         f"{'pillars/frame':<24}mean {number(p['mean'])} (max {number(p['max'], 0)})",
     ]
-    if "diffusion_overflow_frames" in stats:  # results written before it lack it
-        o = stats["diffusion_overflow_per_frame"]
-        lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} frames, "
-                     f"mean {number(o['mean'])} cells (max {number(o['max'], 0)})")
+    o = stats["diffusion_overflow_per_frame"]
+    lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} frames, "
+                 f"mean {number(o['mean'])} cells (max {number(o['max'], 0)})")
     return "\n".join(lines)
 
 
