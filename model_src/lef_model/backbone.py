@@ -58,9 +58,12 @@ class Downsample(nn.Module):
 class Upsample(nn.Module):
     """Top-down fusion: each fine token joins its coarse parent's features, 2d -> d, residual."""
 
-    def __init__(self, dim: int) -> None:
+    def __init__(self, dim: int, position: bool = False) -> None:
         super().__init__()
         self.proj = nn.Sequential(nn.Linear(2 * dim, dim), nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
+        # with `position`: one vector per place in the 2 x 2 parent (row-major), added to the first layer's
+        # output, as if the input held a one-hot of the place; zero at first
+        self.position = nn.Parameter(torch.zeros(4, dim)) if position else None
 
     def forward(self, fine_x: Tensor, coarse_x: Tensor, fine: Level, coarse: Level) -> Tensor:
         """fine_x + proj(cat[fine_x, parent's features]), the first linear layer split by input: the
@@ -70,6 +73,8 @@ class Upsample(nn.Module):
         first = self.proj[0]
         pre = nn.functional.linear(fine_x, first.weight[:, :d], first.bias) \
             + take_rows(coarse_x @ first.weight[:, d:].T, parent)
+        if self.position is not None:
+            pre = pre + take(self.position, (fine.coords[:, 0] % 2) * 2 + fine.coords[:, 1] % 2)
         return mask_rows(fine_x + self.proj[1:](pre), fine.valid)
 
 
@@ -107,7 +112,7 @@ class Backbone(nn.Module):
         self.cfg = cfg
         self.stages = nn.ModuleList(nn.ModuleList(Block(cfg) for _ in range(n)) for n in cfg.stage_blocks)
         self.down = nn.ModuleList(Downsample(cfg.d_model) for _ in cfg.coarse_capacity)
-        self.up = nn.ModuleList(Upsample(cfg.d_model) for _ in cfg.coarse_capacity)
+        self.up = nn.ModuleList(Upsample(cfg.d_model, cfg.upsample_position) for _ in cfg.coarse_capacity)
         self.local = LocalConv(cfg.d_model, cfg.local_conv) if cfg.local_conv else None
 
     def levels(self, coords: Tensor, valid: Tensor) -> list[Level]:

@@ -13,7 +13,7 @@ ATTENTIONS = ("self", "cross", "mix")
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
-          "heading": "sincos", "refine": False}
+          "heading": "sincos", "refine": False, "upsample_position": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -61,6 +61,11 @@ class ModelConfig:
     # Refit each of the best-scoring vehicle boxes' heading and centre to the points of the foreground
     # pillars around it, inside the graph (refine.py; no weights, so any trained model can turn it on).
     refine: bool = True
+    # The top-down join adds an embedding of each fine token's place in its 2 x 2 parent cell (zero at
+    # first, so a model trained without it starts as it was). Without it the join is pointwise and every
+    # child of a coarse cell reads the same parent: a token on a bus's side cannot tell where along the
+    # bus it lies to better than the stride-8 cell (2.56 m), which only the coarse levels' windows see whole.
+    upsample_position: bool = True
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:

@@ -102,6 +102,23 @@ def test_lef_annotate_writes_the_eval_summary_and_the_file_still_loads(small_onn
     assert OnnxBackend(model).metadata.grid.max_pillars > 0
 
 
+def test_a_model_with_the_upsample_position_exports_and_matches_torch(tmp_path):
+    """The top-down joins' place embeddings (a Mod and a Gather on the cells) export into the one graph,
+    and onnxruntime matches torch on them (export's parity gate raises otherwise)."""
+    torch = pytest.importorskip("torch")
+    from lef_export import export_model
+    from lef_model import LEF
+    from model_fixtures import small_config
+
+    torch.manual_seed(0)
+    model = LEF(small_config(upsample_position=True)).eval()
+    for join in model.backbone.up:
+        torch.nn.init.normal_(join.position, std=0.3)  # not the zeros they start as
+    path = tmp_path / "upsample_position.onnx"
+    export_model(model, path, parity_count=2)
+    onnx.checker.check_model(onnx.load(str(path)), full_check=True)
+
+
 def test_a_model_with_the_local_conv_exports_and_matches_torch(tmp_path):
     """The stride-4 depthwise convolution (scatter to the grid, Conv, gather) exports into the one graph,
     and onnxruntime matches torch on it (export's parity gate raises otherwise)."""

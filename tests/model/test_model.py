@@ -338,6 +338,47 @@ def test_local_conv_reads_the_neighbours_within_its_kernel_and_no_farther():
     assert torch.equal(base[3], torch.zeros(16))  # the invalid token stays zero
 
 
+def test_upsample_position_starts_as_the_identity_and_an_old_config_reads_as_without_it():
+    """The top-down joins' place embeddings start at zero: a model with them, on the weights of one
+    without, gives that model's outputs; a stored config from before the option reads as off."""
+    from lef_model.config import ModelConfig
+
+    torch.manual_seed(0)
+    before = LEF(small_config(upsample_position=False)).eval()
+    after = LEF(small_config(upsample_position=True)).eval()
+    missing = after.load_state_dict(before.state_dict(), strict=False).missing_keys
+    assert sorted(missing) == [f"backbone.up.{i}.position" for i in range(3)]
+    inputs = frame_inputs(after.cfg, random_points(np.random.default_rng(7), 2000))
+    with torch.no_grad():
+        a, b = before.step(inputs), after.step(inputs)
+    for name in c.OUTPUT_NAMES:
+        assert torch.equal(a[name], b[name]), name
+    stored = small_config().to_dict()
+    del stored["upsample_position"]
+    assert not ModelConfig.from_dict(stored).upsample_position
+
+
+def test_upsample_position_tells_apart_the_children_of_one_parent():
+    """Two fine tokens with the same features under the same coarse parent get the same output from the
+    pointwise join, and different ones once the join knows each child's place in the 2 x 2 cell."""
+    from lef_model.backbone import Level, Upsample
+
+    cfg = small_config()
+    fine = Level(torch.tensor([[4, 4], [4, 5], [0, 0]]), torch.tensor([True, True, False]), (8, 8), cfg)
+    coarse = Level(torch.tensor([[2, 2], [0, 0]]), torch.tensor([True, False]), (4, 4), cfg)
+    fine_x = torch.ones(3, 16)
+    coarse_x = torch.randn(2, 16, generator=torch.Generator().manual_seed(2))
+    torch.manual_seed(3)
+    join = Upsample(16, position=True).eval()
+    with torch.no_grad():
+        same = join(fine_x, coarse_x, fine, coarse)
+        torch.nn.init.normal_(join.position, std=0.5)
+        apart = join(fine_x, coarse_x, fine, coarse)
+    assert torch.equal(same[0], same[1])
+    assert not torch.allclose(apart[0], apart[1])
+    assert torch.equal(apart[2], torch.zeros(16))  # the invalid token stays zero
+
+
 def test_an_old_config_reads_as_the_sincos_heading_and_the_axis_head_adds_only_the_direction_logit():
     """A stored config from before the heading option reads as "sincos" (8 regression outputs, the first
     models'); the axis head regresses 9 columns, and a sincos model's weights load into it all but the
