@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 16,500 steps after
+# The shipped weights (results/model_card.md), as they ran: the axis-head pair, 19,500 steps after
 # experiments/train_shipped.sh (run that first: steps 1-3 give runs/single_geo). About 6.5 hours for
-# steps 4-9 at one thread a run, two runs side by side, on this project's 2-core CPU, and about 2 more
-# for step 10 (its LEF run's last 2,700 steps took 76 min).
+# steps 4-9 at one thread a run, two runs side by side, on this project's 2-core CPU, about 2 more
+# for step 10 (its LEF run's last 2,700 steps took 76 min) and 1.3 for step 12.
 set -euo pipefail
 
 # 4. The single-frame model from step 3, 6,000 steps with half of the crops turned (--rotate-share 0.5),
@@ -59,9 +59,24 @@ lef train -o runs/lef_ax6 --init runs/lef_ax5/last.pt --seed 9 --steps 4000 --lr
   --sensors $S --parked-rows 0.3 --threads 1
 wait
 
-# 11. The shipped weights (alpha 0.25, re-checked on seeds 4-5 for step 8's LEF weights) and the bundled
-#     graph. Step 10's weights were chosen over step 8's on seeds 4-5 (results/validation_lef.json).
-lef ship --checkpoint runs/lef_ax6/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
-lef ship --checkpoint runs/single_ax6/last.pt -o model_src/lef_model/weights/lef_single.pt \
+# 11. The previous release (alpha 0.25, re-checked on seeds 4-5 for step 8's LEF weights); step 10's weights
+#     were chosen over step 8's on seeds 4-5:
+#     lef ship --checkpoint runs/lef_ax6/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25
+#     --refine, the same for runs/single_ax6 -> lef_single.pt, then lef export as in step 13.
+
+# 12. 3,000 steps more for both in the same world, on new sequences, with the top-down joins' place
+#     embedding (ModelConfig.upsample_position, on for every new model; it starts at zero). They ran with
+#     --init model_src/lef_model/weights/lef.pt (and lef_single.pt), step 11's files: the same weights as
+#     runs/*_ax6/last.pt. LEF 77 minutes, the single-frame run 55, side by side.
+lef train -o runs/single_ax7 --fusion none --init runs/single_ax6/last.pt --seed 10 \
+  --steps 3000 --lr 5e-4 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 &
+lef train -o runs/lef_ax7 --init runs/lef_ax6/last.pt --seed 10 --steps 3000 --lr 5e-4 \
+  --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1
+wait
+
+# 13. The shipped weights (alpha 0.25) and the bundled graph. Step 12's weights were chosen over step 10's
+#     on seeds 4-5 (results/validation_lef.json).
+lef ship --checkpoint runs/lef_ax7/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine
+lef ship --checkpoint runs/single_ax7/last.pt -o model_src/lef_model/weights/lef_single.pt \
   --alphas 0.25,0.25,0.25 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
