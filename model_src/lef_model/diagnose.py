@@ -42,7 +42,8 @@ from .targets import build_targets, token_centres
 PART_NAMES = ("centre_m", "z_m", "log_length", "log_width", "log_height", "heading_deg", "iou_3d",
               "iou_3d_true_centre")
 VARIANTS = ("network", "network_nms", "net_heat_net_box", "net_heat_target_box", "target_heat_net_box",
-            "target_heat_target_box")
+            "target_heat_target_box", "network_nms_long_placed")
+LONG_M = 7.0  # metres: a long vehicle (the size breakdown's large bucket)
 DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.5, 5.0)  # metres from the centre: bins of the centre-error table
 LENGTH_EDGES = (4.0, 7.0)  # metres: the vehicle size buckets of lef_runtime.geometry.size_bucket
 
@@ -101,6 +102,7 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     parts = {name: [] for name in names}  # per object at its centre token: PART_NAMES
     vehicles = []  # per LEVEL_1 vehicle: length, strongest heatmap value inside, best IoU of a shipped box
     centre_boxes = []  # per LEVEL_1 vehicle with a centre token: length, heading error (deg), 3D IoU there
+    long_boxes = {"on_a_long_vehicle": [], "on_no_object": []}  # scores of kept vehicle boxes > 7 m
     for seed in progress(seeds, "sequences", len(seeds), "seq"):
         detector.reset()
         for frame in progress(iter_sequence(seed, frames, SimConfig()), f"seed {seed}", frames, "frame"):
@@ -117,6 +119,10 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
             predicted["network"].append(shipped)
             order = nms_bev(shipped["boxes"], shipped["scores"], shipped["labels"], NMS_IOU)
             predicted["network_nms"].append({k: v[order] for k, v in shipped.items()})
+            placed = place_long_vehicles(shipped, gt)
+            order = nms_bev(placed["boxes"], placed["scores"], placed["labels"], NMS_IOU)
+            predicted["network_nms_long_placed"].append({k: v[order] for k, v in placed.items()})
+            _long_boxes(predicted["network_nms"][-1], gt, long_boxes)
             for variant, h, r in (("net_heat_net_box", heat, reg),
                                   ("net_heat_target_box", heat, targets.regression),
                                   ("target_heat_net_box", target_heat, reg),
@@ -134,7 +140,11 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     report = {"settings": {"seeds": list(seeds), "frames": frames, "min_box_score": model.cfg.min_box_score,
                            "nms_iou": NMS_IOU, "distance_edges_m": list(DISTANCE_EDGES)},
               "swap": {}, "centre_cell_has_token": {}, "centre_error_by_distance": {},
-              "at_the_centre_token": {}, "vehicles_by_length": _by_length(vehicles, centre_boxes)}
+              "at_the_centre_token": {}, "vehicles_by_length": _by_length(vehicles, centre_boxes),
+              "long_vehicle_boxes": {
+                  where: {"per_frame": len(scores) / max(len(truth), 1),
+                          "median_score": float(np.median(scores)) if scores else None}
+                  for where, scores in long_boxes.items()}}
     if alphas:
         report["alpha_sweep"] = []
         for (a, nms), preds in swept.items():
@@ -143,10 +153,12 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
                 n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"], "num_gt": results[n]["LEVEL_1"]["num_gt"]}
                 for n in names}})
     for variant, preds in predicted.items():
-        results = evaluate(truth, preds)["classes"]
-        report["swap"][variant] = {n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"],
-                                       "ap_bev": results[n]["LEVEL_1"]["ap_bev"],
-                                       "num_gt": results[n]["LEVEL_1"]["num_gt"]} for n in names}
+        results = evaluate(truth, preds)
+        report["swap"][variant] = {n: {"ap_3d": results["classes"][n]["LEVEL_1"]["ap_3d"],
+                                       "ap_bev": results["classes"][n]["LEVEL_1"]["ap_bev"],
+                                       "num_gt": results["classes"][n]["LEVEL_1"]["num_gt"]} for n in names}
+        long = results["breakdowns"]["size"][names[0]]["large"]["LEVEL_1"]
+        report["swap"][variant][names[0]] |= {"ap_3d_long": long["ap_3d"], "num_gt_long": long["num_gt"]}
     for name in names:
         rows = np.array(parts[name]).reshape(-1, len(PART_NAMES))
         report["at_the_centre_token"][name] = {
@@ -228,6 +240,36 @@ def _part_errors(g: c.Grid, out: dict, targets, gt: dict, parts: dict, centre_bo
     centre_boxes.extend(zip(box[vehicle, 3].tolist(), heading, iou, strict=True))
 
 
+def place_long_vehicles(shipped: dict, gt: dict) -> dict:
+    """The shipped boxes with each LEVEL_1 vehicle longer than LONG_M given its true box in place of the
+    best-scoring vehicle box on it (3D IoU >= 0.1); a long vehicle no box reaches is left unfound."""
+    boxes = shipped["boxes"].copy()
+    vehicle = np.nonzero(shipped["labels"] == 0)[0]
+    pick = (gt["labels"] == 0) & (gt["num_points"] >= LEVEL_1_MIN_POINTS) & (gt["boxes"][:, 3] > LONG_M)
+    if len(vehicle) and pick.any():
+        iou = iou_3d(boxes[vehicle].astype(np.float64), gt["boxes"][pick].astype(np.float64))  # (V, L)
+        for k, truth in enumerate(gt["boxes"][pick]):
+            on = vehicle[iou[:, k] >= 0.1]
+            if len(on):
+                boxes[on[np.argmax(shipped["scores"][on])]] = truth
+    return {**shipped, "boxes": boxes}
+
+
+def _long_boxes(kept: dict, gt: dict, long_boxes: dict) -> None:
+    """The scores of the kept vehicle boxes longer than LONG_M, on a long vehicle or on no object (3D IoU
+    < 0.1 with every ground-truth box)."""
+    pick = (kept["labels"] == 0) & (kept["boxes"][:, 3] > LONG_M)
+    if not pick.any():
+        return
+    boxes = kept["boxes"][pick].astype(np.float64)
+    iou = iou_3d(boxes, gt["boxes"].astype(np.float64)) if len(gt["boxes"]) else np.zeros((len(boxes), 0))
+    on = iou.argmax(axis=1) if iou.shape[1] else np.zeros(len(boxes), np.int64)
+    hit = iou.max(axis=1) >= 0.1 if iou.shape[1] else np.zeros(len(boxes), bool)
+    long_truth = hit & (gt["labels"][on] == 0) & (gt["boxes"][on, 3] > LONG_M) if iou.shape[1] else hit
+    long_boxes["on_a_long_vehicle"].extend(kept["scores"][pick][long_truth].tolist())
+    long_boxes["on_no_object"].extend(kept["scores"][pick][~hit].tolist())
+
+
 def _vehicle_lengths(g: c.Grid, out: dict, gt: dict, shipped: dict, vehicles: list) -> None:
     pick = (gt["labels"] == 0) & (gt["num_points"] >= LEVEL_1_MIN_POINTS)
     if not pick.any():
@@ -270,8 +312,10 @@ def format_report(report: dict) -> str:
     names = list(report["centre_cell_has_token"])
     lines = ["LEVEL_1 3D AP (%) by variant (heatmap x box regression; 'network' = the graph's rescored "
              "score)", f"{'variant':<24}" + "".join(f"{n:>12}" for n in names)]
+    lines[-1] += f"{'> 7 m':>12}"
     for variant, per in report["swap"].items():
-        lines.append(f"{variant:<24}" + "".join(f"{100 * (per[n]['ap_3d'] or 0):>12.1f}" for n in names))
+        lines.append(f"{variant:<24}" + "".join(f"{100 * (per[n]['ap_3d'] or 0):>12.1f}" for n in names)
+                     + f"{100 * (per[names[0]]['ap_3d_long'] or 0):>12.1f}")
     lines += ["", "LEVEL_1 objects whose centre cell has a token",
               f"{'class':<12}{'objects':>8}{'pillars':>9}{'+diffusion':>12}"]
     for name, cov in report["centre_cell_has_token"].items():
@@ -306,6 +350,10 @@ def format_report(report: dict) -> str:
             lines.append(f"{name:<12}{r['objects']:>8}{r['median_strongest_heat']:>7.2f}"
                          f"{100 * r['found_iou_0.1']:>8.0f}%{100 * r['found_iou_0.7']:>8.0f}%"
                          + ("" if iou is None else f"{iou:>11.2f}{100 * turned:>8.0f}%"))
+    lines += ["", f"{names[0]} boxes longer than {LONG_M:g} m that NMS keeps, per frame (median score)"]
+    for where, r in report["long_vehicle_boxes"].items():
+        score = "-" if r["median_score"] is None else f"{r['median_score']:.2f}"
+        lines.append(f"{where.replace('_', ' '):<20}{r['per_frame']:>8.1f}{score:>8}")
     if report.get("alpha_sweep"):
         lines += ["", f"LEVEL_1 3D AP (%) with the IoU-aware score heat^(1-a) * iou^a, without and with "
                   f"rotated-BEV NMS at {report['settings']['nms_iou']}",

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from lef_model.checkpoint import SHIPPED, load_checkpoint
-from lef_model.diagnose import VARIANTS, diagnose, format_report
+from lef_model.diagnose import VARIANTS, diagnose, format_report, place_long_vehicles
 
 
 @pytest.fixture(scope="module")
@@ -48,10 +49,36 @@ def test_the_centre_token_figures_by_length_cover_the_vehicles_of_the_centre_tok
             assert 0 <= r["centre_token_iou_3d"] <= 1 and 0 <= r["centre_token_heading_over_10_deg"] <= 1
 
 
+def test_placing_the_long_vehicles_right_only_changes_their_boxes(report):
+    """The long-vehicle swap replaces vehicle boxes alone: pedestrians and cyclists score as the shipped
+    boxes with NMS; every variant reports the > 7 m AP."""
+    placed, shipped = report["swap"]["network_nms_long_placed"], report["swap"]["network_nms"]
+    for name in ("pedestrian", "cyclist"):
+        assert placed[name]["ap_3d"] == pytest.approx(shipped[name]["ap_3d"])
+    assert all("ap_3d_long" in per["vehicle"] for per in report["swap"].values())
+    for where in ("on_a_long_vehicle", "on_no_object"):
+        assert report["long_vehicle_boxes"][where]["per_frame"] >= 0
+
+
+def test_a_long_vehicle_gets_its_true_box_in_place_of_the_best_scoring_box_on_it():
+    truth = np.array([[10.0, 0.0, 1.5, 14.0, 2.5, 3.0, 0.0], [0.0, 8.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+    gt = {"boxes": truth, "labels": np.array([0, 0]), "num_points": np.array([500, 500])}
+    boxes = np.array([[7.0, 0.0, 1.5, 9.0, 2.5, 3.0, 0.0],  # on the truck, best score
+                      [12.0, 0.0, 1.5, 8.0, 2.5, 3.0, 0.0],  # on the truck
+                      [10.0, 0.0, 1.5, 14.0, 2.5, 3.0, 0.0],  # on the truck, a pedestrian's label
+                      [0.2, 8.0, 0.8, 4.5, 1.9, 1.6, 0.0]])  # on the car, best score of all
+    shipped = {"boxes": boxes, "scores": np.array([0.6, 0.4, 0.9, 0.95]), "labels": np.array([0, 0, 1, 0])}
+    placed = place_long_vehicles(shipped, gt)
+    assert np.array_equal(placed["boxes"][0], truth[0])
+    assert np.array_equal(placed["boxes"][1:], boxes[1:])  # the car is not long: its box stays
+    assert placed["scores"] is shipped["scores"] and placed["labels"] is shipped["labels"]
+
+
 def test_the_report_prints_every_table(report):
     text = format_report(report)
     for needle in ("net_heat_target_box", "centre cell has a token", "by distance from the centre",
-                   "centre token", "IoU-aware score", "vehicles by length", "head>10"):
+                   "centre token", "IoU-aware score", "vehicles by length", "head>10", "> 7 m",
+                   "network_nms_long_placed", "on no object"):
         assert needle in text
 
 
