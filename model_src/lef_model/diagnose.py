@@ -148,10 +148,11 @@ def diagnose(model: LEF, seeds: Sequence[int], frames: int, threads: int = 2, pr
     if alphas:
         report["alpha_sweep"] = []
         for (a, nms), preds in swept.items():
-            results = evaluate(truth, preds)["classes"]
-            report["alpha_sweep"].append({"alpha": a, "nms": nms, **{
-                n: {"ap_3d": results[n]["LEVEL_1"]["ap_3d"], "num_gt": results[n]["LEVEL_1"]["num_gt"]}
-                for n in names}})
+            results = evaluate(truth, preds)
+            row = {n: {"ap_3d": results["classes"][n]["LEVEL_1"]["ap_3d"],
+                       "num_gt": results["classes"][n]["LEVEL_1"]["num_gt"]} for n in names}
+            row[names[0]]["ap_3d_long"] = results["breakdowns"]["size"][names[0]]["large"]["LEVEL_1"]["ap_3d"]
+            report["alpha_sweep"].append({"alpha": a, "nms": nms, **row})
     for variant, preds in predicted.items():
         results = evaluate(truth, preds)
         report["swap"][variant] = {n: {"ap_3d": results["classes"][n]["LEVEL_1"]["ap_3d"],
@@ -357,8 +358,9 @@ def format_report(report: dict) -> str:
     if report.get("alpha_sweep"):
         lines += ["", f"LEVEL_1 3D AP (%) with the IoU-aware score heat^(1-a) * iou^a, without and with "
                   f"rotated-BEV NMS at {report['settings']['nms_iou']}",
-                  f"{'alpha':>6}{'nms':>5}" + "".join(f"{n:>12}" for n in names)]
+                  f"{'alpha':>6}{'nms':>5}" + "".join(f"{n:>12}" for n in names) + f"{'> 7 m':>12}"]
         for row in report["alpha_sweep"]:
             lines.append(f"{row['alpha']:>6}{'on' if row['nms'] else 'off':>5}"
-                         + "".join(f"{100 * (row[n]['ap_3d'] or 0):>12.1f}" for n in names))
+                         + "".join(f"{100 * (row[n]['ap_3d'] or 0):>12.1f}" for n in names)
+                         + f"{100 * (row[names[0]]['ap_3d_long'] or 0):>12.1f}")
     return "\n".join(lines)

@@ -86,6 +86,7 @@ def test_the_alpha_sweep_scores_each_alpha_with_and_without_nms_and_alpha_0_is_t
     """alpha 0 ranks by the heatmap alone: the network's boxes as the swap test's net_heat_net_box."""
     rows = report["alpha_sweep"]
     assert [(r["alpha"], r["nms"]) for r in rows] == [(0.0, False), (0.0, True), (1.0, False), (1.0, True)]
+    assert all(0 <= (r["vehicle"]["ap_3d_long"] or 0) <= 1 for r in rows)  # the > 7 m vehicles' AP too
     plain = report["swap"]["net_heat_net_box"]
     for name in ("vehicle", "pedestrian"):
         assert rows[0][name]["num_gt"] == plain[name]["num_gt"] > 0
