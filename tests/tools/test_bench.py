@@ -11,6 +11,7 @@ import pytest
 import torch
 from lef_tools.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
 from lef_tools.cli import main
+from lef_tools.graph_profile import node_parts
 from lef_tools.sim import SimConfig
 from model_fixtures import SMALL_GRID
 
@@ -32,7 +33,7 @@ def report(small_onnx, checkpoint, tmp_path_factory) -> dict:
     """Every section but stacking on the small model, in this process (the CLI test spawns)."""
     return run_bench(small_onnx, frames=3, warmup=1, histories=HISTORIES, sim_config=SMALL_SIM, torch=True,
                      variants=True, checkpoint=checkpoint, variants_dir=tmp_path_factory.mktemp("variants"),
-                     isolate=False)
+                     profile=True, isolate=False)
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +101,20 @@ def test_arithmetic_rate_is_graph_macs_over_graph_p50(report):
     graph_s = d["latency_ms"]["graph"]["p50"] / 1e3
     assert a["achieved_macs_per_s"] == pytest.approx(a["graph"]["macs"] / graph_s)
     assert a["matmul"]["macs_per_s"] > 0 and a["matmul"]["size"] == 1024
+
+
+def test_the_profile_puts_the_graph_time_under_the_model_parts_it_came_from(report, small_onnx):
+    """Shares sum to one over the rows (the last gathers the rest); the parts are the model's modules
+    and, for the graph's top level, lines of model.py: the exporter's metadata is read, not guessed."""
+    p = report["profile"]
+    assert p["runs"] >= 1 and p["kernel_ms_per_run"] > 0
+    for key in ("by_part", "by_operator"):
+        assert sum(r["share"] for r in p[key]) == pytest.approx(1.0)
+        assert sum(r["ms"] for r in p[key]) == pytest.approx(p["kernel_ms_per_run"])
+    parts = {r["part"] for r in p["by_part"]}
+    assert any(part.startswith("model.backbone") for part in parts), parts
+    assert any(part.startswith("model.py:") for part in node_parts(small_onnx).values())
+    assert {"Gemm", "MatMul"} & {r["operator"] for r in p["by_operator"]}
 
 
 def test_report_holds_figures_only_no_arrays(report):
@@ -174,7 +189,7 @@ def test_format_bench_prints_machine_and_every_section(report):
     text = format_bench(report)
     for needle in ("machine:", "onnxruntime", "numpy", "total (Detector.step)", "frames per second",
                    "peak resident memory", "history tokens per step", "MAC/frame", "matmul rate",
-                   "PyTorch eager", "fp16", "int8", "lef eval --model"):
+                   "PyTorch eager", "fp16", "int8", "lef eval --model", "where the graph's time goes"):
         assert needle in text, needle
 
 

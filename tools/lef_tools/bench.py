@@ -39,6 +39,7 @@ from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.voxelize import graph_inputs, voxelize
 
+from .graph_profile import format_profile, graph_profile
 from .progress import Say, silent
 from .sim import SimConfig, iter_sequence
 from .stacking import stack_sweeps
@@ -322,9 +323,10 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
               variants_ap: bool = False, variants_dir: str | os.PathLike | None = None,
               torch: bool = False, checkpoint: str | os.PathLike | None = BUNDLED_CHECKPOINT,
               histories: Sequence[int] = HISTORIES, sim_config: SimConfig | None = None,
-              isolate: bool = True, say: Say = silent) -> dict:
+              profile: bool = False, isolate: bool = True, say: Say = silent) -> dict:
     """Every section asked for, JSON-ready: machine, detector (with matmul and MACs), and optionally
-    real, torch, stacking, variants. Each section's dict carries "peak_rss_mib" (see the module doc).
+    profile (where the graph's time goes, `graph_profile`), real, torch, stacking, variants. Each
+    section's dict carries "peak_rss_mib" (see the module doc).
     say(message) hears what the run is doing (the CLI prints it on stderr)."""
     if frames < 1 or warmup < 0:
         raise InputError("frames/warmup", "frames >= 1 and warmup >= 0", f"{frames}/{warmup}")
@@ -345,8 +347,11 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
                             True, isolate=isolate)
     report["detector"] = detector
     say("counting multiply-adds and timing the reference matrix product")
-    report["arithmetic"] = arithmetic(model_path, detector.pop("graph_inputs"), threads,
-                                      detector["latency_ms"]["graph"]["p50"])
+    inputs = detector.pop("graph_inputs")
+    report["arithmetic"] = arithmetic(model_path, inputs, threads, detector["latency_ms"]["graph"]["p50"])
+    if profile:
+        say("profiling the graph on the last timed frame")
+        report["profile"] = graph_profile(model_path, inputs, threads)
     if real is not None:
         say(f"reading {real}")
         report["real"] = run_isolated(real_loop, model_path, str(real), frames, warmup, threads,
@@ -531,6 +536,8 @@ def format_bench(report: dict) -> str:
         lines.append(f"{'achieved at graph p50':<26}{_si(a['achieved_macs_per_s'])}MAC/s "
                      f"({100 * a['share_of_matmul_rate']:.1f}% of the matmul rate)")
     lines.append(f"{'matmul rate':<26}{_si(mm['macs_per_s'])}MAC/s ({mm['size']}^3 float32, {mm['method']})")
+    if "profile" in report:
+        lines += ["", *format_profile(report["profile"])]
     if "real" in report:
         r = report["real"]
         lines += ["", f"real recording {r['recording']} ({r['format']}, "

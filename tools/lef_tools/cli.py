@@ -572,6 +572,9 @@ def _add_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variants-dir", default=None,
                    help="where the variants are written (default: a new temporary folder, kept)")
     p.add_argument("--torch", action="store_true", help="compare with PyTorch eager on the same weights")
+    p.add_argument("--profile", action="store_true",
+                   help="where the graph's time goes: onnxruntime's profile of the last timed frame, by part "
+                        "of the model and by operator (needs the onnx package for the parts)")
     p.add_argument("--checkpoint", default=None,
                    help="the checkpoint of the model's weights (default: lef_model/weights/lef.pt)")
     p.add_argument("--plot", default=None,
@@ -586,7 +589,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     report = run_bench(args.model, threads=args.threads, frames=args.frames, warmup=args.warmup,
                        real=args.real, stacking=args.stacking or bool(args.plot), variants=args.variants,
                        variants_ap=args.variants_ap,
-                       variants_dir=args.variants_dir, torch=args.torch,
+                       variants_dir=args.variants_dir, torch=args.torch, profile=args.profile,
                        checkpoint=args.checkpoint or BUNDLED_CHECKPOINT, say=to_stderr("lef bench"))
     if args.plot:
         report["plot"] = str(plot_history(report, args.plot))
