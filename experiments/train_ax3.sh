@@ -80,3 +80,13 @@ lef ship --checkpoint runs/lef_ax7/last.pt -o model_src/lef_model/weights/lef.pt
 lef ship --checkpoint runs/single_ax7/last.pt -o model_src/lef_model/weights/lef_single.pt \
   --alphas 0.25,0.25,0.25 --refine
 lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
+
+# 14. Tried, not shipped (results/model_card.md, "3,200 steps more"): 3,200 steps more for both from
+#     step 13's files, on new sequences (--seed 11). They ran on a 4,500-step schedule to step 700 (LEF)
+#     and 1,000 (single frame), were stopped and resumed with --steps 3200 (a run folder with last.pt
+#     resumes); LEF 103 min, the single-frame run 71, side by side. Validation seeds 4-5 preferred them,
+#     the test seeds and the real frames did not: step 13's files stay shipped.
+# lef train -o runs/single_ax8 --fusion none --init runs/single_ax7/last.pt --seed 11 \
+#   --steps 3200 --lr 5e-4 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 &
+# lef train -o runs/lef_ax8 --init runs/lef_ax7/last.pt --seed 11 --steps 3200 --lr 5e-4 \
+#   --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1
