@@ -89,6 +89,10 @@ class Diffusion(nn.Module):
         seed_x = take(x, seed)
         proposal = take(seed_x, candidate // k2) + take(self.offset, candidate % k2)
         n_seeds, n_new = seed.shape[0], new_coords.shape[0]
+        # Each kept cell's candidates are one run in this order (`cells`): onnxruntime 1.32 spreads a
+        # ScatterND "add" over its intra-op threads, and two threads adding to one row at once can lose an
+        # update; with one run per row only a run cut by a thread's block boundary is summed in two parts,
+        # which changes the last bits from run to run (docs/reliability.md).
         new_x = x.new_zeros(n_new + 1, x.shape[1]).index_add(0, target, proposal * weight[:, None])[:n_new]
         sub_coords = torch.cat([take(coords, seed), new_coords, new_coords.new_zeros(1, 2)])
         sub_valid = torch.cat([seed_ok, seed_ok.new_ones(n_new), seed_ok.new_zeros(1)])

@@ -69,9 +69,15 @@ def test_pytorch_reference_reproduces_the_fixture(fixture, pillars):
 
 def test_runtime_loop_from_raw_points_reproduces_the_whole_sequence(fixture):
     """Detector on onnxruntime, from raw points and feeding back its own state, reproduces every frame's
-    graph outputs and the final state of the reference run."""
+    graph outputs and the final state of the reference run.
 
-    backend = RecordingBackend(OnnxBackend(MODEL), copy=False)
+    On one intra-op thread, where onnxruntime gives bitwise the same outputs every run. On two,
+    onnxruntime 1.32's ScatterND with reduction "add" (the diffusion's blend, `Diffusion.forward`) splits
+    its updates over the threads, so the order of a cell's sums, and the outputs' last bits, change from
+    run to run; twenty frames of state feedback can carry such a difference across a near-tie (history
+    features 0.0399 off at frame 4, once in CI). docs/reliability.md has the measurement."""
+
+    backend = RecordingBackend(OnnxBackend(MODEL, threads=1), copy=False)
     detector = Detector(backend)
     for i, (pts, pose, t) in enumerate(zip(fixture["points"], fixture["poses"], fixture["timestamps"],
                                            strict=True)):
@@ -82,6 +88,21 @@ def test_runtime_loop_from_raw_points_reproduces_the_whole_sequence(fixture):
     diff = output_differences({**fixture["outputs"][-1], **final}, fixture["outputs"][-1])
     assert diff["history_features"] <= MANIFEST["tolerances"]["loop"]["history_features"]
     assert diff["history_cells_differing"] <= MANIFEST["tolerances"]["loop"]["history_cells_differing"]
+
+
+def test_shipped_model_on_one_thread_is_bitwise_reproducible(fixture):
+    """Two Detectors on one onnxruntime thread give bitwise the same boxes, scores, labels and state over
+    the golden sequence: the way to replay a log exactly (see the loop test above for two threads)."""
+
+    runs = []
+    for _ in range(2):
+        detector = Detector(MODEL, threads=1)
+        sequence = zip(fixture["points"], fixture["poses"], fixture["timestamps"], strict=True)
+        frames = [detector.step(pts, pose, float(t)) for pts, pose, t in sequence]
+        assert sum(len(d.boxes) for d in frames) > 0
+        runs.append(([(d.boxes.tobytes(), d.scores.tobytes(), d.labels.tobytes()) for d in frames],
+                     {name: value.tobytes() for name, value in detector.state.history.items()}))
+    assert runs[0] == runs[1]
 
 
 def test_shipped_model_metadata_matches_the_contract():
