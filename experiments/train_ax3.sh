@@ -90,3 +90,12 @@ lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtim
 #   --steps 3200 --lr 5e-4 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 &
 # lef train -o runs/lef_ax8 --init runs/lef_ax7/last.pt --seed 11 --steps 3200 --lr 5e-4 \
 #   --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1
+
+# 15. This release: step 13's weights with the voxel diffusion at 2,048 seeds and 8,192 new cells (graph
+#     constants; training ran at 1,024 and 4,096), chosen on validation seeds 4-7 (results/model_card.md,
+#     "How the constants were chosen"). It replaces step 13's files.
+lef ship --checkpoint runs/lef_ax7/last.pt -o model_src/lef_model/weights/lef.pt --alphas 0.25,0.25,0.25 --refine \
+  --diffusion-seeds 2048 --diffusion-capacity 8192
+lef ship --checkpoint runs/single_ax7/last.pt -o model_src/lef_model/weights/lef_single.pt \
+  --alphas 0.25,0.25,0.25 --refine --diffusion-seeds 2048 --diffusion-capacity 8192
+lef export --checkpoint model_src/lef_model/weights/lef.pt -o runtime/lef_runtime/models/lef.onnx
