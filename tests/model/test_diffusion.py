@@ -62,17 +62,14 @@ def test_each_kept_cell_s_candidates_are_contiguous_in_the_blend_order():
     once can lose an update (a stand-alone test with scattered duplicates was off by up to 3.9 at two
     threads); with one run per row only a run cut by a thread's block boundary is summed in two parts."""
     cfg = small_config(diffusion_capacity=10)  # an overflow too: cut candidates go to the trash row
-    model = _eager_seeds(cfg)
-    inputs = frame_inputs(cfg, random_points(np.random.default_rng(2), 60))
     g = cfg.grid
-    with torch.no_grad():
-        out = model.forward(inputs)
-    coords, valid = out["token_coords"], out["token_valid"]
-    n_old = int((inputs[c.NUM_POINTS] > 0).sum()) + 1
-    coords, valid = coords[:n_old], valid[:n_old]
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(2), 60))
+    filled = inputs[c.NUM_POINTS] > 0
+    coords = torch.cat([inputs[c.PILLAR_COORDS][filled].long(), torch.zeros(1, 2, dtype=torch.long)])
+    valid = torch.cat([torch.ones(int(filled.sum()), dtype=torch.bool), torch.zeros(1, dtype=torch.bool)])
     index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
-    seg = torch.full((n_old,), 4.0)
-    _, _, new_coords, (_, target, _), count = model.diffusion.cells(coords, valid, index, seg)
+    seg = torch.full((len(coords),), 4.0)  # every token a confident seed
+    _, _, new_coords, (_, target, _), count = Diffusion(cfg).cells(coords, valid, index, seg)
     order = target.tolist()
     runs = [t for i, t in enumerate(order) if (i == 0 or order[i - 1] != t) and t < len(new_coords)]
     assert int(count) > len(new_coords) == 10 and len(order) > 2 * len(runs)
