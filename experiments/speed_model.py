@@ -1,4 +1,4 @@
-"""What a smaller graph would buy in step time (docs/performance.md, "What a smaller graph buys").
+"""What a smaller graph would buy in step time (docs/performance.md, "Where the step stands").
 
 Each variant is the shipped LEF config with some sizes changed (width, MLP ratio, blocks, diffusion),
 exported to ONNX and timed on the bench frame against the shipped config, in alternating rounds. The
