@@ -10,14 +10,12 @@ parallel executor (independent branches on inter-op threads).
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 import onnxruntime as ort
 from lef_runtime.backend import session_options
-from lef_tools.bench import BENCH_SEED, BUNDLED_MODEL, detector_loop, standard_frames
-
-RUNS_PER_ROUND = 5
+from lef_tools.bench import BUNDLED_MODEL
+from speed_model import RUNS_PER_ROUND, alternate, bench_frame  # this folder's script
 
 
 def settings() -> dict[str, ort.SessionOptions]:
@@ -33,18 +31,10 @@ def settings() -> dict[str, ort.SessionOptions]:
 
 
 def main(rounds: int) -> None:
-    frame = detector_loop(None, standard_frames(12, BENCH_SEED), 3, 9, 2, (), True)["graph_inputs"]
+    frame = bench_frame()
     sessions = {name: ort.InferenceSession(str(BUNDLED_MODEL), options, providers=["CPUExecutionProvider"])
                 for name, options in settings().items()}
-    times: dict[str, list[float]] = {name: [] for name in sessions}
-    for session in sessions.values():
-        session.run(None, frame)  # warm-up
-    for _ in range(rounds):
-        for name, session in sessions.items():
-            for _ in range(RUNS_PER_ROUND):
-                start = time.perf_counter()
-                session.run(None, frame)
-                times[name].append(time.perf_counter() - start)
+    times = alternate(sessions, dict.fromkeys(sessions, frame), rounds)
     base = float(np.median(next(iter(times.values()))))
     print(f"{rounds} rounds of {RUNS_PER_ROUND} runs, graph p50 ms and ratio to the runtime's setting:")
     for name, t in times.items():

@@ -80,10 +80,31 @@ def inputs_for(session: ort.InferenceSession, frame: dict[str, np.ndarray]) -> d
     return {**frame, c.HISTORY_FEATURES: np.ascontiguousarray(frame[c.HISTORY_FEATURES][:, :width])}
 
 
+def bench_frame() -> dict[str, np.ndarray]:
+    """The graph inputs of the bench frame: sequence BENCH_SEED, frame 11, after the Detector loop has fed
+    it 11 frames of state."""
+    return detector_loop(None, standard_frames(12, BENCH_SEED), 3, 9, THREADS, (), True)["graph_inputs"]
+
+
+def alternate(sessions: dict[str, ort.InferenceSession], feeds: dict[str, dict[str, np.ndarray]],
+              rounds: int) -> dict[str, list[float]]:
+    """Seconds per run of each session on its feed: one warm-up run each, then `rounds` rounds in which
+    every session runs RUNS_PER_ROUND times in turn, so a drift in the host's speed falls on all alike."""
+    times: dict[str, list[float]] = {name: [] for name in sessions}
+    for name, session in sessions.items():
+        session.run(None, feeds[name])
+    for _ in range(rounds):
+        for name, session in sessions.items():
+            for _ in range(RUNS_PER_ROUND):
+                start = time.perf_counter()
+                session.run(None, feeds[name])
+                times[name].append(time.perf_counter() - start)
+    return times
+
+
 def main(out: Path, rounds: int) -> None:
     base, _ = load_checkpoint(CHECKPOINT)
-    loop = detector_loop(None, standard_frames(12, BENCH_SEED), 3, 9, THREADS, (), True)
-    frame = loop["graph_inputs"]
+    frame = bench_frame()
     sessions = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, overrides in VARIANTS.items():
@@ -95,16 +116,7 @@ def main(out: Path, rounds: int) -> None:
                                                   providers=["CPUExecutionProvider"])
     sessions["bundled graph (trained, not forced)"] = ort.InferenceSession(
         str(BUNDLED_MODEL), session_options(THREADS), providers=["CPUExecutionProvider"])
-    feeds = {name: inputs_for(s, frame) for name, s in sessions.items()}
-    times: dict[str, list[float]] = {name: [] for name in sessions}
-    for name, s in sessions.items():
-        s.run(None, feeds[name])  # warm-up
-    for _ in range(rounds):
-        for name, s in sessions.items():
-            for _ in range(RUNS_PER_ROUND):
-                start = time.perf_counter()
-                s.run(None, feeds[name])
-                times[name].append(time.perf_counter() - start)
+    times = alternate(sessions, {name: inputs_for(s, frame) for name, s in sessions.items()}, rounds)
     shipped = float(np.median(times["shipped"]))
     rows = [{"variant": name, "overrides": {k: list(v) if isinstance(v, tuple) else v
                                             for k, v in VARIANTS.get(name, {}).items()},
