@@ -69,7 +69,7 @@ def test_each_kept_cell_s_candidates_are_contiguous_in_the_blend_order():
     valid = torch.cat([torch.ones(int(filled.sum()), dtype=torch.bool), torch.zeros(1, dtype=torch.bool)])
     index = index_map(cell_ids(coords, valid, g.cols, g.rows * g.cols), g.rows * g.cols)
     seg = torch.full((len(coords),), 4.0)  # every token a confident seed
-    _, _, new_coords, (_, target, _), count = Diffusion(cfg).cells(coords, valid, index, seg)
+    _, new_coords, (_, target, _), count = Diffusion(cfg).cells(coords, valid, index, seg)
     order = target.tolist()
     runs = [t for i, t in enumerate(order) if (i == 0 or order[i - 1] != t) and t < len(new_coords)]
     assert int(count) > len(new_coords) == 10 and len(order) > 2 * len(runs)
@@ -136,10 +136,10 @@ def _two_seeds(cfg: ModelConfig, first: float, second: float) -> dict[tuple[int,
     diffusion = Diffusion(cfg)
     torch.nn.init.zeros_(diffusion.offset)
     x = torch.tensor([[1.0], [-1.0], [0.0]]).expand(-1, cfg.d_model)
-    seed, _, new_coords, (candidate, target, weight), _ = diffusion.cells(
+    seed, new_coords, (candidate, target, weight), _ = diffusion.cells(
         coords, valid, index, torch.tensor([first, second, -9.0]))
     proposal = x[seed[candidate // cfg.diffusion_kernel**2]]
-    new_x = torch.zeros(len(new_coords) + 1, cfg.d_model).index_add(0, target, proposal * weight[:, None])
+    new_x = torch.zeros(len(new_coords), cfg.d_model).index_add(0, target, proposal * weight[:, None])
     return {tuple(rc): new_x[i, 0] for i, rc in enumerate(new_coords.tolist())}
 
 

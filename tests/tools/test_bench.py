@@ -267,3 +267,27 @@ def test_int8_keeps_the_tiny_products_heads_and_joins_in_float_and_quantizes_the
     assert not {f"{name}{suffix}_quant" for name in small for suffix in ("", "_MatMul")} & set(quantized)
     assert all(any(f in (name, name + "_MatMul") for f in floats) for name in small)
     assert len(quantized) >= 10
+
+
+def test_against_times_both_graphs_on_the_same_recorded_inputs_in_turn(small_onnx, tmp_path):
+    """`compare_graphs`: both graphs run every recorded frame in each round, and the ratio is the ratio of
+    the two medians; a KITTI folder gives its own comparison, and too few frames are refused."""
+    from lef_runtime.errors import InputError
+    from lef_tools.bench import standard_frames
+    from lef_tools.compare import compare_graphs, format_compare, recording_frames
+
+    frames = standard_frames(3, config=SMALL_SIM)
+    report = compare_graphs(small_onnx, small_onnx, frames, 1, 2, 1)
+    assert report["frames"] == 2 and report["rounds"] == 2 and len(report["pillars"]) == 2
+    assert report["ratio"] == pytest.approx(report["p50_ms"]["model"] / report["p50_ms"]["against"])
+    assert all(p90 >= report["p50_ms"][name] for name, p90 in report["p90_ms"].items())
+    assert "ratio" in format_compare(report, "t")[-1]
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        points = np.column_stack([rng.uniform(-6, 6, (500, 2)), rng.uniform(-1.5, 0.5, 500), rng.random(500)])
+        points.astype(np.float32).tofile(tmp_path / f"{i:06d}.bin")
+    real = recording_frames(tmp_path, 5)
+    assert len(real) == 2 and real[0][0].shape[0] == 500
+    assert compare_graphs(small_onnx, small_onnx, real, 0, 1, 1)["frames"] == 2
+    with pytest.raises(InputError, match="warm-up"):
+        compare_graphs(small_onnx, small_onnx, frames, 3, 1, 1)

@@ -39,6 +39,7 @@ from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.voxelize import graph_inputs, voxelize
 
+from .compare import compare_graphs, format_compare, recording_frames
 from .graph_profile import format_profile, graph_profile
 from .progress import Say, silent
 from .sim import SimConfig, iter_sequence
@@ -323,7 +324,8 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
               variants_ap: bool = False, variants_dir: str | os.PathLike | None = None,
               torch: bool = False, checkpoint: str | os.PathLike | None = BUNDLED_CHECKPOINT,
               histories: Sequence[int] = HISTORIES, sim_config: SimConfig | None = None,
-              profile: bool = False, isolate: bool = True, say: Say = silent) -> dict:
+              profile: bool = False, against: str | os.PathLike | None = None, rounds: int = 3,
+              isolate: bool = True, say: Say = silent) -> dict:
     """Every section asked for, JSON-ready: machine, detector (with matmul and MACs), and optionally
     profile (where the graph's time goes, `graph_profile`), real, torch, stacking, variants. Each
     section's dict carries "peak_rss_mib" (see the module doc).
@@ -352,6 +354,15 @@ def run_bench(model: str | os.PathLike | None = None, *, threads: int = 2, frame
     if profile:
         say("profiling the graph on the last timed frame")
         report["profile"] = graph_profile(model_path, inputs, threads)
+    if against is not None:
+        say(f"{model_path} against {against}: {frames} frames x {rounds} rounds, alternating")
+        report["against"] = run_isolated(compare_graphs, model_path, str(against), sequence[:warmup + frames],
+                                         warmup, rounds, threads, isolate=isolate)
+        if real is not None:
+            say(f"the same on {real}")
+            report["against_real"] = run_isolated(compare_graphs, model_path, str(against),
+                                                  recording_frames(real, frames), 0,
+                                                  rounds, threads, isolate=isolate)
     if real is not None:
         say(f"reading {real}")
         report["real"] = run_isolated(real_loop, model_path, str(real), frames, warmup, threads,
@@ -538,6 +549,10 @@ def format_bench(report: dict) -> str:
     lines.append(f"{'matmul rate':<26}{_si(mm['macs_per_s'])}MAC/s ({mm['size']}^3 float32, {mm['method']})")
     if "profile" in report:
         lines += ["", *format_profile(report["profile"])]
+    if "against" in report:
+        lines += ["", *format_compare(report["against"], "against, simulated frames")]
+    if "against_real" in report:
+        lines += ["", *format_compare(report["against_real"], "against, the real recording")]
     if "real" in report:
         r = report["real"]
         lines += ["", f"real recording {r['recording']} ({r['format']}, "

@@ -580,6 +580,10 @@ def _add_bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", default=None,
                    help="draw latency against history length, LEF and point stacking, into this PNG "
                    "(implies --stacking)")
+    p.add_argument("--against", default=None,
+                   help="another .onnx graph (a previous release, say), timed against the model on the same "
+                        "inputs, alternating frame by frame; with --real, on that recording too")
+    p.add_argument("--rounds", type=COUNT, default=3, help="rounds of the --against comparison (default 3)")
     _add_model(p, "print every figure")
 
 
@@ -590,7 +594,8 @@ def _run_bench(args: argparse.Namespace) -> int:
                        real=args.real, stacking=args.stacking or bool(args.plot), variants=args.variants,
                        variants_ap=args.variants_ap,
                        variants_dir=args.variants_dir, torch=args.torch, profile=args.profile,
-                       checkpoint=args.checkpoint or BUNDLED_CHECKPOINT, say=to_stderr("lef bench"))
+                       checkpoint=args.checkpoint or BUNDLED_CHECKPOINT, against=args.against,
+                       rounds=args.rounds, say=to_stderr("lef bench"))
     if args.plot:
         report["plot"] = str(plot_history(report, args.plot))
     if args.json:

@@ -1,0 +1,92 @@
+"""Two graphs timed on the same inputs, alternating in one run (`lef bench --against OTHER.onnx`).
+
+The Detector loop runs the model under test over the frames and records every graph input; then, round
+after round, each frame goes through one graph and then the other, so a drift in the host's speed (this
+machine's matrix products have read 47 to 240 GMAC/s on different days) falls on both alike. Reported:
+each graph's p50 over all its timed runs, and the ratio of the two medians.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import onnxruntime as ort
+from lef_runtime import contract as c
+from lef_runtime.backend import OnnxBackend, RecordingBackend, session_options
+from lef_runtime.detector import Detector
+from lef_runtime.errors import InputError
+
+RawFrame = tuple[np.ndarray, np.ndarray, float]
+
+
+def graph_inputs(model: str, frames: Sequence[RawFrame], warmup: int, threads: int
+                 ) -> list[dict[str, np.ndarray]]:
+    """The graph inputs of frames[warmup:], as the Detector loop on `model` builds them (its own state)."""
+    recording = RecordingBackend(OnnxBackend(model, threads=threads))
+    detector = Detector(recording)
+    for frame in frames:
+        detector.step(*frame)
+    return recording.inputs[warmup:]
+
+
+def alternate(models: dict[str, str], feeds: Sequence[dict[str, np.ndarray]], rounds: int, threads: int
+              ) -> dict[str, list[float]]:
+    """Milliseconds of every run of each graph: one untimed run of each on the first feed, then `rounds`
+    rounds in which every feed goes through each graph in turn."""
+    sessions = {name: ort.InferenceSession(path, session_options(threads), providers=["CPUExecutionProvider"])
+                for name, path in models.items()}
+    for session in sessions.values():
+        session.run(None, feeds[0])
+    times: dict[str, list[float]] = {name: [] for name in sessions}
+    for _ in range(rounds):
+        for feed in feeds:
+            for name, session in sessions.items():
+                start = time.perf_counter()
+                session.run(None, feed)
+                times[name].append(1e3 * (time.perf_counter() - start))
+    return times
+
+
+def compare_graphs(model: str | os.PathLike, against: str | os.PathLike, frames: Sequence[RawFrame],
+                   warmup: int, rounds: int, threads: int) -> dict:
+    """{"model", "against", "frames", "rounds", "p50_ms": {model, against}, "ratio": model / against,
+    "pillars": per timed frame}: the graph of `model` and that of `against` on `model`'s inputs."""
+    if len(frames) <= warmup:
+        raise InputError("frames", f"more than the {warmup} warm-up frames", f"{len(frames)} frames")
+    if rounds < 1:
+        raise InputError("rounds", "at least 1", str(rounds))
+    feeds = graph_inputs(str(model), frames, warmup, threads)
+    times = alternate({"model": str(model), "against": str(against)}, feeds, rounds, threads)
+    p50 = {name: float(np.median(t)) for name, t in times.items()}
+    return {"model": str(model), "against": str(against), "frames": len(feeds), "rounds": rounds,
+            "threads": threads, "p50_ms": p50,
+            "p90_ms": {name: float(np.percentile(t, 90)) for name, t in times.items()},
+            "ratio": p50["model"] / p50["against"],
+            "pillars": [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds],
+            "method": "graph inputs recorded from the Detector loop on the model under test; each round runs "
+                      "every frame through one graph, then the other"}
+
+
+def recording_frames(path: str | os.PathLike, count: int) -> list[RawFrame]:
+    """The first `count` clouds of a recording (anything `lef detect` reads) as (points, pose, t)."""
+    from lef_runtime.io.readers import open_recording
+
+    frames = []
+    for frame in open_recording(path).frames():
+        frames.append((frame.points, frame.pose, frame.timestamp))
+        if len(frames) == count:
+            break
+    return frames
+
+
+def format_compare(report: dict, title: str) -> list[str]:
+    p50 = report["p50_ms"]
+    pillars = report["pillars"]
+    return [f"{title}: {report['frames']} frames x {report['rounds']} rounds, alternating, "
+            f"{min(pillars)}-{max(pillars)} pillars",
+            f"  graph p50  {p50['model']:.1f} ms  {report['model']}",
+            f"  graph p50  {p50['against']:.1f} ms  {report['against']}",
+            f"  ratio      {report['ratio']:.3f}"]
