@@ -13,7 +13,7 @@ ATTENTIONS = ("self", "cross", "mix")
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
-          "heading": "sincos", "refine": False, "upsample_position": False}
+          "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1}
 HEADINGS = ("axis", "sincos")
 
 
@@ -66,6 +66,13 @@ class ModelConfig:
     # child of a coarse cell reads the same parent: a token on a bus's side cannot tell where along the
     # bus it lies to better than the stride-8 cell (2.56 m), which only the coarse levels' windows see whole.
     upsample_position: bool = True
+    # Where the box head runs. 1: on the stride-1 tokens, with the voxel diffusion giving the empty cells
+    # near the foreground tokens of their own. 2: on every cell of the stride-2 grid (dense_head.py), after
+    # `dense_blocks` depthwise `dense_kernel` x `dense_kernel` residual convolutions; no diffusion, no cut.
+    # The foreground segmentation and the next state stay on the stride-1 tokens either way.
+    head_stride: int = 1
+    dense_blocks: int = 2
+    dense_kernel: int = 5
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
@@ -85,6 +92,13 @@ class ModelConfig:
         if self.diffusion_kernel and min(self.diffusion_seeds, self.diffusion_capacity) < 1:
             raise ValueError(f"diffusion_seeds and diffusion_capacity must be at least 1, got "
                              f"{self.diffusion_seeds} and {self.diffusion_capacity}")
+        if self.head_stride not in (1, 2):
+            raise ValueError(f"head_stride must be 1 or 2, got {self.head_stride}")
+        if self.head_stride == 2 and (self.diffusion_kernel or self.grid.rows % 2 or self.grid.cols % 2
+                                      or self.dense_kernel % 2 == 0):
+            raise ValueError(f"head_stride 2 needs diffusion_kernel 0 (got {self.diffusion_kernel}), an even "
+                             f"grid (got {self.grid.rows} x {self.grid.cols}) and an odd dense_kernel "
+                             f"(got {self.dense_kernel})")
         if self.local_conv and (self.local_conv % 2 == 0 or len(self.stage_blocks) < 3):
             raise ValueError(f"local_conv must be odd (or 0 = off) and needs a stride-4 stage, got "
                              f"{self.local_conv} with {len(self.stage_blocks)} strides")

@@ -22,9 +22,10 @@ def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:
 
 
 class Heads(nn.Module):
-    """Per stride-1 token: foreground logit (T,), class heatmap logits (T, C), box regression (T, 8, or 9
-    with `axis`: the direction logit last) and, with `iou`, the logit of the 3D IoU of the token's own
-    decoded box with its object (T,)."""
+    """Per stride-1 token: the foreground logit (`seg`); per token of the head's set (the same tokens, or
+    the stride-2 cells of the dense head): class heatmap logits (`heatmap`, C), the box regression
+    (`regress`: 8, or 9 with `axis`, the direction logit last) and, with `iou`, the logit of the 3D IoU of
+    the token's own decoded box with its object."""
 
     def __init__(self, dim: int, classes: int, iou: bool = False, axis: bool = False) -> None:
         super().__init__()
@@ -40,14 +41,6 @@ class Heads(nn.Module):
         if self.direction is None:
             return self.regression(x)
         return torch.cat([self.regression(x), self.direction(x)], dim=1)
-
-    def forward(self, x: Tensor, regression: bool = True
-                ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
-        """regression=False leaves the box regression and the IoU out (None): the graph runs them on the
-        top-M only."""
-        reg = self.regress(x) if regression else None
-        iou = self.iou(x)[:, 0] if regression and self.iou is not None else None
-        return self.seg(x)[:, 0], self.heatmap(x), reg, iou
 
 
 def encode_heading(theta: Tensor, axis: bool) -> Tensor:

@@ -96,17 +96,19 @@ def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
 
 
 def detection_loss(out: dict[str, Tensor], targets: Targets, grid: Grid, seg_weight: float = 1.0,
-                   center_weight: float = 1.0, corner_weight: float = 1.0) -> dict[str, Tensor]:
-    """The terms and their weighted sum, from the model's stride-1 token outputs (the IoU term where the
-    model has an IoU head)."""
-    mask = out["token_valid"].to(torch.float32)
-    seg = sigmoid_focal_loss(out["seg_logits"], targets.foreground, mask)
-    center = center_focal_loss(out["heat_logits"], targets.heatmap, mask)
-    box = box_loss(out["regression"], targets.regression, targets.regression_weight)
-    corner = corner_loss(grid, out["token_coords"], out["regression"], targets)
+                   center_weight: float = 1.0, corner_weight: float = 1.0, head: Targets | None = None,
+                   head_grid: Grid | None = None) -> dict[str, Tensor]:
+    """The terms and their weighted sum: the segmentation on the stride-1 tokens (`targets`), the rest on
+    the head's tokens (`head` on `head_grid`; by default the same as the stride-1 ones), the IoU term where
+    the model has an IoU head."""
+    head, head_grid = head or targets, head_grid or grid
+    seg = sigmoid_focal_loss(out["seg_logits"], targets.foreground, out["token_valid"].to(torch.float32))
+    center = center_focal_loss(out["heat_logits"], head.heatmap, out["head_valid"].to(torch.float32))
+    box = box_loss(out["regression"], head.regression, head.regression_weight)
+    corner = corner_loss(head_grid, out["head_coords"], out["regression"], head)
     terms = {"seg": seg, "center": center, "box": box, "corner": corner}
     if out.get("iou_logits") is not None:
-        target, supervised = iou_targets(grid, out["token_coords"], out["regression"], targets)
+        target, supervised = iou_targets(head_grid, out["head_coords"], out["regression"], head)
         terms["iou"] = iou_loss(out["iou_logits"], target, supervised.to(torch.float32))
     total = seg_weight * seg + center_weight * center + box + corner_weight * corner + terms.get("iou", 0.0)
     return {"loss": total, **terms}

@@ -18,6 +18,7 @@ from .attention import WindowAttentionLayer
 from .backbone import Backbone
 from .calibration import HistoryFusion, inverse_calibrate
 from .config import ModelConfig
+from .dense_head import DenseHead, head_grid
 from .diffusion import Diffusion
 from .heads import Heads, next_state, top_boxes
 from .pillar_net import PillarFeatureNet
@@ -69,10 +70,12 @@ class LEF(nn.Module):
         self.fusion = FusionStage(cfg) if cfg.fusion in ("late_to_early", "late_to_late") else None
         self.backbone = Backbone(cfg)
         self.diffusion = Diffusion(cfg) if cfg.diffusion_kernel else None
+        self.dense = DenseHead(d, cfg.dense_blocks, cfg.dense_kernel) if cfg.head_stride == 2 else None
         self.heads = Heads(d, len(cfg.grid.class_names), iou=bool(cfg.iou_alpha), axis=cfg.heading == "axis")
 
     def forward(self, inputs: dict[str, Tensor], dense: bool = True) -> dict[str, Tensor]:
-        """All contract outputs plus the stride-1 token outputs the losses need (same in train and eval).
+        """All contract outputs plus the token outputs the losses need (same in train and eval): the
+        stride-1 set's (token_*, seg_logits) and the head's (head_*, heat, regression and IoU logits).
 
         dense=False (the per-frame graph) runs the box regression on the top-M tokens only, and the
         "regression" entry is None; every contract output is the same function."""
@@ -114,13 +117,22 @@ class LEF(nn.Module):
             n_cells = g.rows * g.cols
             index = index_map(cell_ids(coords, valid, g.cols, n_cells), n_cells)
 
-        seg, heat, reg, iou = self.heads(x, regression=dense)
-        regress = (lambda tokens: reg[tokens]) if dense else (lambda tokens: self.heads.regress(x[tokens]))
+        head = (x, coords, valid, index)  # the token set the box head runs on, and its grid
+        if self.dense is not None:
+            head = self.dense(x, index, cfg.stride_shape(0))
+        head_x, head_coords, head_valid, head_index = head
+        hg = head_grid(g, cfg.head_stride)
+        seg = self.heads.seg(x)[:, 0]
+        heat = self.heads.heatmap(head_x)
+        reg = self.heads.regress(head_x) if dense else None
+        iou = self.heads.iou(head_x)[:, 0] if dense and self.heads.iou is not None else None
+        regress = ((lambda tokens: reg[tokens]) if dense
+                   else (lambda tokens: self.heads.regress(head_x[tokens])))
         rescore = None
         if self.heads.iou is not None:
             rescore = ((lambda tokens: iou[tokens]) if dense
-                       else (lambda tokens: self.heads.iou(x[tokens])[:, 0]))
-        boxes, scores, labels, box_valid = top_boxes(g, heat, regress, coords, valid, index,
+                       else (lambda tokens: self.heads.iou(head_x[tokens])[:, 0]))
+        boxes, scores, labels, box_valid = top_boxes(hg, heat, regress, head_coords, head_valid, head_index,
                                                      cfg.min_box_score, rescore, cfg.iou_alpha)
         if cfg.refine:  # heading and centre refit to the points of the foreground pillars (refine.py)
             n = pillar_x.shape[0]
@@ -136,8 +148,9 @@ class LEF(nn.Module):
             c.BOXES: boxes, c.SCORES: scores, c.LABELS: labels, c.BOX_VALID: box_valid,
             c.NEXT_HISTORY_FEATURES: feats, c.NEXT_HISTORY_COORDS: cells, c.NEXT_HISTORY_VALID: keep,
             c.DIFFUSION_OVERFLOW: (wanted - cfg.diffusion_capacity).clamp(min=0).to(torch.int32),
-            "token_coords": coords, "token_valid": valid, "seg_logits": seg, "heat_logits": heat,
-            "regression": reg, "iou_logits": iou, "diffusion_wanted": wanted, "token_index": index,
+            "token_coords": coords, "token_valid": valid, "seg_logits": seg, "token_index": index,
+            "head_coords": head_coords, "head_valid": head_valid, "head_index": head_index,
+            "heat_logits": heat, "regression": reg, "iou_logits": iou, "diffusion_wanted": wanted,
         }
 
     def step(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:

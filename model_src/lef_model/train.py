@@ -21,6 +21,7 @@ from lef_tools.sim_config import SENSOR_PRESETS, SimConfig, sensor_preset
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
 from .data import SequenceSampler, crop_grid, fixed_history, frame_drop
+from .dense_head import head_grid
 from .losses import detection_loss
 from .model import LEF
 from .targets import build_targets
@@ -220,12 +221,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             if cfg.model.fusion == "none":  # the single-frame model ignores the history: skip its passes
                 indices = indices[-1:]
             out, last = unroll(net, sampler.passes(indices, centre, yaw), grid, device)
-            targets = build_targets(grid, out["token_coords"].cpu(), out["token_valid"].cpu(),
-                                    torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
-                                    cfg.model.center_sigma_min,
-                                    LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0,
-                                    cfg.model.heading).to(device)
-            losses = detection_loss(out, targets, grid, corner_weight=cfg.corner_weight)
+            losses = frame_loss(crop_cfg, out, torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
+                                LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0, cfg.corner_weight,
+                                device)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v.detach()) / cfg.accumulate
@@ -256,13 +254,34 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
     return ckpt_path
 
 
+def frame_loss(model_cfg: ModelConfig, out: dict, boxes: torch.Tensor, labels: torch.Tensor,
+               length_sigma_divisor: float = 0.0, corner_weight: float = 1.0,
+               device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """`detection_loss` of one frame's model outputs against its ground truth: the targets are built on the
+    stride-1 tokens and, for a head at another stride, on the head's cells of its grid (on the CPU)."""
+    def targets(grid, coords, valid):
+        return build_targets(grid, coords.cpu(), valid.cpu(), boxes, labels, model_cfg.center_sigma_min,
+                             length_sigma_divisor, model_cfg.heading).to(device)
+
+    grid = model_cfg.grid
+    stride1 = targets(grid, out["token_coords"], out["token_valid"])
+    hg = head_grid(grid, model_cfg.head_stride)
+    head = targets(hg, out["head_coords"], out["head_valid"]) if model_cfg.head_stride != 1 else None
+    return detection_loss(out, stride1, grid, corner_weight=corner_weight, head=head, head_grid=hg)
+
+
 def initialise_from(model: LEF, path: str | Path) -> list[str]:
     """Copy into `model` the weights of the checkpoint at `path` that it shares by name; returns the names
     of the model's weights left as initialised. A checkpoint whose shared weights differ in shape (another
     width) or that shares none is refused."""
-    source = load_checkpoint(path)[0].state_dict()
-    own = model.state_dict()
+    source_model = load_checkpoint(path)[0]
+    source, own = source_model.state_dict(), model.state_dict()
     taken = {k: v for k, v in source.items() if k in own}
+    ratio = source_model.cfg.head_stride / model.cfg.head_stride
+    if ratio != 1.0:  # the box offsets dx, dy are in cells of the head's grid
+        for name in ("heads.regression.3.weight", "heads.regression.3.bias"):
+            taken[name] = taken[name].clone()
+            taken[name][:2] *= ratio
     other = [k for k, v in taken.items() if own[k].shape != v.shape]
     if other or not taken:
         got = (f"{len(other)} shared weights of another shape, e.g. {other[0]}" if other

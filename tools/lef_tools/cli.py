@@ -93,6 +93,14 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="the box head's heading: axis (sin 2θ, cos 2θ and a direction logit; default) or "
                    "sincos (sin θ, cos θ, the first models'); with --init from a sincos model, the direction "
                    "head starts fresh")
+    p.add_argument("--head-stride", type=int, default=1, choices=[1, 2],
+                   help="where the box head runs: 1, the stride-1 tokens with the voxel diffusion (default); "
+                   "2, every cell of the stride-2 grid after --dense-blocks convolutions (no diffusion)")
+    p.add_argument("--dense-blocks", type=COUNT, default=2,
+                   help="depthwise 5 x 5 residual blocks of the stride-2 head (default 2)")
+    p.add_argument("--stage-blocks", type=_block_counts, default=None, metavar="N,N,N,N",
+                   help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
+                   "with --init, the blocks the checkpoint has start from its weights")
     p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
     p.add_argument("--stop-step", type=COUNT, default=None,
                    help="stop with a checkpoint after this step; the learning-rate schedule stays that of "
@@ -131,6 +139,16 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "as on city streets (default 0: the validation world's scattered parking)")
 
 
+def _block_counts(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        counts = ()
+    if len(counts) != 4 or min(counts) < 0:
+        raise argparse.ArgumentTypeError(f"four block counts >= 0 such as 0,2,1,1, got {text!r}")
+    return counts
+
+
 def _odd_kernel(text: str) -> int:
     """An argparse type: 0 or an odd kernel size."""
     try:
@@ -159,8 +177,12 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.config import variant_config
     from lef_model.train import TrainConfig, train
 
+    shape = {"head_stride": 2, "dense_blocks": args.dense_blocks, "diffusion_kernel": 0} \
+        if args.head_stride == 2 else {}
+    if args.stage_blocks is not None:
+        shape["stage_blocks"] = args.stage_blocks
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
-                                                 local_conv=args.local_conv, heading=args.heading),
+                                           local_conv=args.local_conv, heading=args.heading, **shape),
                       seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
                       sensors=args.sensors, parked_rows=args.parked_rows, init=args.init,

@@ -51,20 +51,25 @@ def alternate(models: dict[str, str], feeds: Sequence[dict[str, np.ndarray]], ro
 
 
 def compare_graphs(model: str | os.PathLike, against: str | os.PathLike, frames: Sequence[RawFrame],
-                   warmup: int, rounds: int, threads: int) -> dict:
+                   warmup: int, rounds: int, threads: int, inputs_from: str = "model") -> dict:
     """{"model", "against", "frames", "rounds", "p50_ms": {model, against}, "ratio": model / against,
-    "pillars": per timed frame}: the graph of `model` and that of `against` on `model`'s inputs."""
+    "pillars": per timed frame}: the graph of `model` and that of `against` on the inputs that the loop on
+    one of them (`inputs_from`: "model" or "against") built; an untrained model's foreground, and so its
+    history state, is not the trained one's."""
     if len(frames) <= warmup:
         raise InputError("frames", f"more than the {warmup} warm-up frames", f"{len(frames)} frames")
     if rounds < 1:
         raise InputError("rounds", "at least 1", str(rounds))
-    feeds = graph_inputs(str(model), frames, warmup, threads)
+    if inputs_from not in ("model", "against"):
+        raise InputError("inputs_from", '"model" or "against"', repr(inputs_from))
+    feeds = graph_inputs(str(model if inputs_from == "model" else against), frames, warmup, threads)
     times = alternate({"model": str(model), "against": str(against)}, feeds, rounds, threads)
     p50 = {name: float(np.median(t)) for name, t in times.items()}
     return {"model": str(model), "against": str(against), "frames": len(feeds), "rounds": rounds,
             "threads": threads, "p50_ms": p50,
             "p90_ms": {name: float(np.percentile(t, 90)) for name, t in times.items()},
-            "ratio": p50["model"] / p50["against"],
+            "ratio": p50["model"] / p50["against"], "inputs_from": inputs_from,
+            "history_tokens": [int(f[c.HISTORY_VALID].sum()) for f in feeds],
             "pillars": [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds],
             "method": "graph inputs recorded from the Detector loop on the model under test; each round runs "
                       "every frame through one graph, then the other"}
