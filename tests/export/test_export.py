@@ -134,3 +134,26 @@ def test_a_model_with_the_local_conv_exports_and_matches_torch(tmp_path):
     export_model(model, path, parity_count=2)
     onnx.checker.check_model(onnx.load(str(path)), full_check=True)
     assert OnnxBackend(path).metadata.grid == model.cfg.grid
+
+
+@pytest.mark.slow
+def test_a_model_with_the_dense_stride_2_head_exports_and_matches_torch(tmp_path):
+    """The dense head (children gathered off the stride-1 map, depthwise and pointwise Conv, the heads on
+    every coarse cell) exports into the one graph with the same inputs and outputs, and onnxruntime
+    matches torch on it, the state fed back (export's parity gate raises otherwise)."""
+    torch = pytest.importorskip("torch")
+    from lef_export import export_model
+    from lef_model import LEF
+    from model_fixtures import small_config
+
+    torch.manual_seed(0)
+    model = LEF(small_config(diffusion_kernel=0, head_stride=2)).eval()
+    for block in model.dense.blocks:
+        torch.nn.init.normal_(block.project.weight, std=0.1)  # not the identity they start as
+    torch.nn.init.constant_(model.heads.heatmap[-1].bias, 0.5)  # boxes above the threshold
+    path = tmp_path / "dense_head.onnx"
+    export_model(model, path, parity_count=3)
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto, full_check=True)
+    assert [o.name for o in proto.graph.output] == list(c.OUTPUT_NAMES)
+    assert {n.op_type for n in proto.graph.node} >= {"Conv"}
