@@ -51,7 +51,8 @@ def test_the_single_frame_model_reaches_its_recorded_ap():
 
 def test_the_record_is_of_the_shipped_files_and_the_stated_sequence():
     """The records name the bundled graph and the single-frame weights, at one thread, on the same frames."""
-    lef, single = (json.loads((RECORD / f"{name}.json").read_text())["settings"] for name in ("lef", "single"))
+    lef, single = (json.loads((RECORD / f"{name}.json").read_text())["settings"]
+                   for name in ("lef", "single"))
     assert lef["model"].endswith("lef_runtime/models/lef.onnx") and single["model"] == "TorchBackend"
     assert lef["threads"] == single["threads"] == 1
     assert (lef["seeds"], lef["frames"]) == (single["seeds"], single["frames"])
