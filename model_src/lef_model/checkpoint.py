@@ -53,18 +53,24 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
 
 def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None = None,
          refine: bool | None = None, diffusion_seeds: int | None = None,
-         diffusion_capacity: int | None = None) -> None:
+         diffusion_capacity: int | None = None, max_pillars: int | None = None,
+         coarse_capacity: tuple[int, ...] | None = None) -> None:
     """Write the weights of a training checkpoint without its optimiser state: the file that ships.
     iou_alpha replaces the score's IoU exponents (chosen after training on validation seeds); refine
     turns the box refinement on or off (ModelConfig.refine); diffusion_seeds and diffusion_capacity
     replace the voxel diffusion's seed count and new-cell capacity (graph constants without weights,
-    which trade accuracy for speed). None keeps the checkpoint's value."""
+    which trade accuracy for speed); max_pillars (the pillar capacity P, an input shape of the graph) and
+    coarse_capacity (the backbone's token capacity at strides 2, 4, 8) are capacities without weights
+    too. None keeps the checkpoint's value."""
     _, ckpt = load_checkpoint(path)
     shipped = {key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt}
     changes = {"iou_alpha": None if iou_alpha is None else tuple(iou_alpha),
                "refine": None if refine is None else bool(refine),
-               "diffusion_seeds": diffusion_seeds, "diffusion_capacity": diffusion_capacity}
+               "diffusion_seeds": diffusion_seeds, "diffusion_capacity": diffusion_capacity,
+               "coarse_capacity": None if coarse_capacity is None else tuple(coarse_capacity)}
     config = {**shipped["model_config"], **{k: v for k, v in changes.items() if v is not None}}
+    if max_pillars is not None:
+        config["grid"] = {**config["grid"], "max_pillars": int(max_pillars)}
     ModelConfig.from_dict(config)  # a value the model cannot take is refused before anything is written
     shipped["model_config"] = config
     torch.save(shipped, out)

@@ -115,6 +115,12 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
     with pytest.raises(ValueError, match="diffusion_capacity"):
         ship(tmp_path / "last.pt", tmp_path / "broken.pt", diffusion_capacity=0)
     assert not (tmp_path / "broken.pt").exists()
+    ship(tmp_path / "last.pt", tmp_path / "roomy.pt", max_pillars=300, coarse_capacity=(200, 100, 50))
+    roomy = load_checkpoint(tmp_path / "roomy.pt")[0].cfg
+    assert (roomy.grid.max_pillars, roomy.coarse_capacity) == (300, (200, 100, 50))
+    assert roomy.grid.history_size == trained.cfg.grid.history_size
+    with pytest.raises(ValueError, match="coarse_capacity"):
+        ship(tmp_path / "last.pt", tmp_path / "broken.pt", coarse_capacity=(200, 100))
 
 
 def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):

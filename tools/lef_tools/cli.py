@@ -98,7 +98,7 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "2, every cell of the stride-2 grid after --dense-blocks convolutions (no diffusion)")
     p.add_argument("--dense-blocks", type=COUNT, default=2,
                    help="depthwise 5 x 5 residual blocks of the stride-2 head (default 2)")
-    p.add_argument("--stage-blocks", type=_block_counts, default=None, metavar="N,N,N,N",
+    p.add_argument("--stage-blocks", type=_counts(4, low=0), default=None, metavar="N,N,N,N",
                    help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
                    "with --init, the blocks the checkpoint has start from its weights")
     p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
@@ -139,14 +139,18 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "as on city streets (default 0: the validation world's scattered parking)")
 
 
-def _block_counts(text: str) -> tuple[int, ...]:
-    try:
-        counts = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        counts = ()
-    if len(counts) != 4 or min(counts) < 0:
-        raise argparse.ArgumentTypeError(f"four block counts >= 0 such as 0,2,1,1, got {text!r}")
-    return counts
+def _counts(n: int, low: int = 1) -> Callable[[str], tuple[int, ...]]:
+    """A parser of n comma-separated integers >= low."""
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            counts = tuple(int(part) for part in text.split(","))
+        except ValueError:
+            counts = ()
+        if len(counts) != n or min(counts) < low:
+            raise argparse.ArgumentTypeError(f"{n} comma-separated integers >= {low}, got {text!r}")
+        return counts
+
+    return parse
 
 
 def _odd_kernel(text: str) -> int:
@@ -256,6 +260,10 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
     p.add_argument("--diffusion-capacity", type=COUNT, default=None,
                    help="new cells the voxel diffusion may add a frame (default: the checkpoint's; fewer "
                    "is faster and may cost accuracy: docs/performance.md)")
+    p.add_argument("--max-pillars", type=COUNT, default=None,
+                   help="the pillar capacity P, an input shape of the graph (default: the checkpoint's)")
+    p.add_argument("--coarse-capacity", type=_counts(3), default=None, metavar="N,N,N",
+                   help="the backbone's token capacity at strides 2, 4 and 8 (default: the checkpoint's)")
 
 
 def _run_ship(args: argparse.Namespace) -> int:
@@ -263,7 +271,7 @@ def _run_ship(args: argparse.Namespace) -> int:
     from lef_model.checkpoint import ship
 
     ship(args.checkpoint, args.output, args.alphas, args.refine, args.diffusion_seeds,
-         args.diffusion_capacity)
+         args.diffusion_capacity, args.max_pillars, args.coarse_capacity)
     print(f"wrote {args.output}")
     return 0
 
