@@ -43,13 +43,15 @@ def _outline(ax: Axes, boxes: np.ndarray, colors: list, linewidth: float, headin
 
 def draw_bev(path: str | os.PathLike, points: np.ndarray, *, ground_truth: Mapping | None = None,
              detections: Mapping | None = None, class_names: Sequence[str] = CLASS_NAMES,
-             extent: float = 51.2, title: str = "", dpi: int = 100, size_inches: float = 8.0) -> None:
+             extent: float = 51.2, title: str = "", dpi: int = 100, size_inches: float = 8.0,
+             marked: np.ndarray | None = None, marked_label: str = "phantom (near no label)") -> None:
     """Write a PNG of size_inches * dpi pixels square showing [-extent, extent] metres around the ego.
 
     points (N, >=3) x, y, z in the vehicle frame, dotted in grey by z over Z_RANGE (darker is higher); points
     outside the view are not drawn. ground_truth {"boxes" (G, 7), "labels" (G,)} as green outlines;
     detections {"boxes" (D, 7), "labels" (D,), "scores" (D,)} as outlines in the class colour with a
-    heading tick and the score beside the front corner. Either may be None or empty.
+    heading tick and the score beside the front corner. Either may be None or empty. marked (D,) bool:
+    detections crossed out in red at their centre, named `marked_label` in the legend.
     """
     points = np.asarray(points, dtype=np.float64)
     points = points.reshape(0, 3) if points.size == 0 else points
@@ -78,6 +80,12 @@ def draw_bev(path: str | os.PathLike, points: np.ndarray, *, ground_truth: Mappi
                         textcoords="offset points", annotation_clip=True)
         legend += [Line2D([], [], color=CLASS_COLORS[i % len(CLASS_COLORS)], linewidth=1.2, label=name)
                    for i, name in enumerate(class_names)]
+        if marked is not None and np.any(marked):
+            centres = boxes[np.asarray(marked, dtype=bool), :2]
+            ax.plot(centres[:, 0], centres[:, 1], linestyle="", marker="x", color="red", markersize=7,
+                    markeredgewidth=1.5)
+            legend.append(Line2D([], [], linestyle="", marker="x", color="red", markersize=7,
+                                 markeredgewidth=1.5, label=marked_label))
     ax.plot([0.0], [0.0], marker=">", color="black", markersize=9)
     ax.set_xlim(-extent, extent)
     ax.set_ylim(-extent, extent)

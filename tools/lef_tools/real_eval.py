@@ -41,6 +41,7 @@ from lef_runtime.io.readers import open_recording
 from .bev import draw_bev, grid_extent
 from .evaluation import in_grid
 from .metrics import evaluate
+from .phantoms import format_phantoms, frame_phantoms, near_bins, total_phantoms
 from .progress import Progress, quiet
 
 KITTI_SENSOR_HEIGHT = 1.73  # m, as the folder reader's KITTI default
@@ -222,7 +223,7 @@ def evaluate_real(
     truth and predictions are limited to the model's grid (and, for KITTI, the camera's view).
     png_dir: a BEV picture of each frame with the ground truth and the predictions. JSON-ready."""
     detector = Detector(model, threads=threads)
-    truth, preds, names = [], [], []
+    truth, preds, names, phantoms = [], [], [], []
     for frame in progress(real_frames(root), "real frames", None, "frame"):
         detector.reset()
         found = detector.step(frame.points, None, 0.0)
@@ -233,6 +234,8 @@ def evaluate_real(
         truth.append({"boxes": boxes, "labels": labels, "num_points": counts})
         preds.append({"boxes": found.boxes[keep], "labels": found.labels[keep], "scores": found.scores[keep]})
         names.append(frame.name)
+        p = preds[-1]
+        phantoms.append(frame_phantoms(p["boxes"], p["labels"], boxes, labels, detector.grid.class_names))
         if png_dir is not None:
             Path(png_dir).mkdir(parents=True, exist_ok=True)
             draw_bev(
@@ -243,6 +246,7 @@ def evaluate_real(
                 class_names=detector.grid.class_names,
                 extent=grid_extent(detector.grid),
                 title=f"{frame.name}: ground truth (green) and detections",
+                marked=near_bins(p["boxes"], p["labels"], boxes, labels) == 2,
             )
     datasets = sorted({n.split("/")[0] for n in names})
     report = {
@@ -254,6 +258,7 @@ def evaluate_real(
         },
         "all": _scores(truth, preds),
         "by_dataset": {},
+        "phantoms": {"per_frame": dict(zip(names, phantoms, strict=True)), "all": total_phantoms(phantoms)},
     }
     for d in datasets:
         idx = [i for i, n in enumerate(names) if n.startswith(d + "/")]
@@ -295,4 +300,7 @@ def format_real(report: dict) -> str:
                 f"{pct(s['ap_bev_level_2']):>8}{pct(s['lenient_ap_bev_level_2']):>13}"
                 f"{pct(s['lenient_ap_3d_level_2']):>12}"
             )
+    if "phantoms" in report:
+        ph = report["phantoms"]
+        lines += ["", *format_phantoms(list(ph["per_frame"].values()), list(ph["per_frame"]), ph["all"])]
     return "\n".join(lines)
