@@ -123,9 +123,10 @@ def export_model(model: LEF, path: str | Path, *, training: dict | None = None, 
     """Export `model` to `path` (opset OPSET) with metadata, checker and parity; ExportError on a miss."""
     model = model.eval()
     cfg = model.cfg
+    zone, crop = c.ego_zones()
     metadata = ModelMetadata(grid=cfg.grid, fusion=cfg.fusion, score_threshold=score_threshold,
-                             foreground_threshold=cfg.foreground_threshold, training=training or {},
-                             git_revision=git_revision())
+                             foreground_threshold=cfg.foreground_threshold, ego_box_zone=zone,
+                             ego_point_crop=crop, training=training or {}, git_revision=git_revision())
     frames = parity_frames(model, max(parity_count, 1))
     sample = tuple(torch.from_numpy(frames[-1][name]) for name in c.INPUT_NAMES)
     path = Path(path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from lef_runtime.contract import ModelMetadata
+from lef_runtime.contract import ModelMetadata, ego_zones
 
 from .checkpoint import load_checkpoint
 from .model import LEF
@@ -17,8 +17,10 @@ class TorchBackend:
     def __init__(self, model: LEF, metadata: ModelMetadata | None = None) -> None:
         self.model = model.eval()
         cfg = model.cfg
+        zone, crop = ego_zones()
         self.metadata = metadata or ModelMetadata(grid=cfg.grid, fusion=cfg.fusion,
-                                                  foreground_threshold=cfg.foreground_threshold)
+                                                  foreground_threshold=cfg.foreground_threshold,
+                                                  ego_box_zone=zone, ego_point_crop=crop)
 
     @torch.inference_mode()
     def step(self, inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

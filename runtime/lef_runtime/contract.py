@@ -56,6 +56,38 @@ INPUT_NAMES = (POINTS, NUM_POINTS, PILLAR_COORDS, HISTORY_FEATURES, HISTORY_COOR
 OUTPUT_NAMES = (BOXES, SCORES, LABELS, BOX_VALID, NEXT_HISTORY_FEATURES, NEXT_HISTORY_COORDS,
                 NEXT_HISTORY_VALID, DIFFUSION_OVERFLOW)
 # The state fed back: output name -> input name.
+# The ego vehicle of the training world (lef_tools.sim_world builds it): its footprint in the vehicle frame
+# as x centre, y centre, length, width (m), and its height. The exporter writes two zones from it into the
+# model's metadata; `Detector` drops the boxes whose centre lies in the first (the footprint grown by
+# EGO_MARGIN_M: the network has drawn a vehicle on the point-free shadow around a real sensor, centred
+# up to 1.2 m to the side) and the points inside the second (the ego's own returns).
+EGO_BOX = (0.3, 0.0, 4.9, 2.0)
+EGO_HEIGHT_M = 2.0
+EGO_MARGIN_M = 0.5
+
+
+def ego_zones(box: tuple[float, ...] = EGO_BOX, height: float = EGO_HEIGHT_M, margin: float = EGO_MARGIN_M
+              ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(box zone (x_min, x_max, y_min, y_max), point crop (x_min, x_max, y_min, y_max, z_min, z_max)) of
+    an ego footprint: the footprint grown by `margin` for box centres, the footprint up to `height` above
+    the ground (from below the grid's floor) for points."""
+    cx, cy, length, width = box
+    foot = (cx - length / 2, cx + length / 2, cy - width / 2, cy + width / 2)
+    zone = (foot[0] - margin, foot[1] + margin, foot[2] - margin, foot[3] + margin)
+    return tuple(round(v, 6) for v in zone), tuple(round(v, 6) for v in (*foot, -1e3, height))
+
+
+def zone_problem(zone: tuple[float, ...], size: int) -> str | None:
+    """What is wrong with an ego zone of `size` values (lo, hi pairs), or None; () is off."""
+    if len(zone) == 0:
+        return None
+    if len(zone) != size or not all(math.isfinite(v) for v in zone):
+        return f"{size} finite numbers (lo, hi pairs) or () for none, got {list(zone)}"
+    if any(zone[i] >= zone[i + 1] for i in range(0, size, 2)):
+        return f"each lo below its hi, got {list(zone)}"
+    return None
+
+
 STATE_FEEDBACK = {
     NEXT_HISTORY_FEATURES: HISTORY_FEATURES,
     NEXT_HISTORY_COORDS: HISTORY_COORDS,
@@ -180,8 +212,19 @@ class ModelMetadata:
     score_threshold: float = 0.3  # default detection threshold the runtime applies
     class_score_thresholds: tuple[float, ...] = ()  # per class; empty = score_threshold for all
     foreground_threshold: float = 0.3  # seg score above which a token joins the next state
+    # the ego's zones (`ego_zones`): boxes centred in ego_box_zone (x_min, x_max, y_min, y_max) and points
+    # inside ego_point_crop (the same and z_min, z_max) are dropped by the runtime; () = none (a model from
+    # before them)
+    ego_box_zone: tuple[float, ...] = ()
+    ego_point_crop: tuple[float, ...] = ()
     training: dict = field(default_factory=dict)  # data, budget, metrics summary
     git_revision: str = "unknown"
+
+    def __post_init__(self) -> None:
+        for name, size in (("ego_box_zone", 4), ("ego_point_crop", 6)):
+            problem = zone_problem(getattr(self, name), size)
+            if problem:
+                raise ValueError(f"{name}: {problem}")
 
     def to_props(self) -> dict[str, str]:
         """Flatten to string key/value pairs for ONNX `metadata_props`."""
@@ -200,6 +243,8 @@ class ModelMetadata:
             "lef.score_threshold": repr(self.score_threshold),
             "lef.class_score_thresholds": json.dumps(list(self.class_score_thresholds)),
             "lef.foreground_threshold": repr(self.foreground_threshold),
+            "lef.ego_box_zone": json.dumps(list(self.ego_box_zone)),
+            "lef.ego_point_crop": json.dumps(list(self.ego_point_crop)),
             "lef.training": json.dumps(self.training),
             "lef.git_revision": self.git_revision,
         }
@@ -216,6 +261,8 @@ class ModelMetadata:
             score_threshold=float(props["lef.score_threshold"]),
             class_score_thresholds=tuple(json.loads(props.get("lef.class_score_thresholds", "[]"))),
             foreground_threshold=float(props["lef.foreground_threshold"]),
+            ego_box_zone=tuple(float(v) for v in json.loads(props.get("lef.ego_box_zone", "[]"))),
+            ego_point_crop=tuple(float(v) for v in json.loads(props.get("lef.ego_point_crop", "[]"))),
             training=json.loads(props.get("lef.training", "{}")),
             git_revision=props.get("lef.git_revision", "unknown"),
         )

@@ -13,6 +13,7 @@ import math
 import numbers
 import os
 import zipfile
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from time import perf_counter
@@ -28,6 +29,7 @@ from .contract import (
     STATE_FEEDBACK,
     Grid,
     ModelMetadata,
+    zone_problem,
 )
 from .errors import ContractVersionError, GraphSpecError, InputError, ModelLoadError, StateError
 from .geometry import relative_pose, rigid_problem
@@ -45,11 +47,13 @@ class Diagnostics:
     """What happened to one frame."""
 
     points_in: int  # rows given
-    points_dropped: dict[str, int]  # nonfinite, out_of_range, point_overflow, pillar_overflow
+    points_dropped: dict[str, int]  # ego (inside the ego's point crop), nonfinite, out_of_range,
+    # point_overflow, pillar_overflow
     pillars: int  # pillars fed to the graph
     pillars_dropped: int  # non-empty pillars beyond the capacity P
     history_size: int  # valid history tokens fed in
     diffusion_overflow: int  # cells voxel diffusion wanted beyond its capacity (left without a token)
+    ego_boxes_dropped: int  # boxes above the thresholds centred in the ego's box zone
     reset: bool  # the history was emptied for this frame
     reset_reason: str | None
     intensity_scale_applied: float | None  # the intensity was divided by this, or None
@@ -306,7 +310,10 @@ class Detector:
     class_score_thresholds override the model's defaults (see `postprocess.class_thresholds`); nms_iou
     is the per-class rotated-BEV NMS IoU (default `postprocess.NMS_IOU`, 0.1; None: no NMS). The
     history is reset after a gap above max_gap_s seconds, a translation above max_jump_m metres or a
-    rotation above max_jump_deg degrees between consecutive frames.
+    rotation above max_jump_deg degrees between consecutive frames. ego_box_zone (x_min, x_max, y_min,
+    y_max) and ego_point_crop (the same and z_min, z_max), in metres in the vehicle frame, replace the
+    model's ego zones (None: the model's; (): none): boxes centred in the first and points inside the
+    second are dropped, and counted in the diagnostics.
     Constructing one keeps the C heap's freed memory for reuse in this process (`memory.py`: glibc
     only), so the frames' large temporaries do not page-fault again every frame.
     """
@@ -316,7 +323,8 @@ class Detector:
                  score_threshold: float | None = None,
                  class_score_thresholds: dict[str, float] | list[float] | None = None,
                  nms_iou: float | None = NMS_IOU, max_gap_s: float = 0.5, max_jump_m: float = 5.0,
-                 max_jump_deg: float = 30.0) -> None:
+                 max_jump_deg: float = 30.0, ego_box_zone: Sequence[float] | None = None,
+                 ego_point_crop: Sequence[float] | None = None) -> None:
         self.backend = open_backend(model, providers, threads, spin)
         self.metadata = self.backend.metadata
         self.grid = self.metadata.grid
@@ -335,12 +343,29 @@ class Detector:
             if not value > 0:
                 raise InputError(name, "a positive number", repr(value))
         self.nms_iou = nms_iou
+        self.ego_box_zone = self._zone("ego_box_zone", ego_box_zone, self.metadata.ego_box_zone, 4)
+        self.ego_point_crop = self._zone("ego_point_crop", ego_point_crop, self.metadata.ego_point_crop, 6)
         self._source = source
         self._empty = DetectorState(history=self.grid.empty_state(), pose=None, timestamp=None,
                                     frames_since_reset=0)
         self._state = self._empty
         self._next_reset_reason = "first frame"  # the reason given when no frame came before
         keep_freed_memory()
+
+    @staticmethod
+    def _zone(name: str, given: Sequence[float] | None, model: tuple[float, ...], size: int
+              ) -> tuple[float, ...]:
+        """The model's zone, or the one given (() turns it off); InputError on a malformed one."""
+        if given is None:
+            return model
+        try:
+            zone = tuple(float(v) for v in given)
+        except (TypeError, ValueError) as error:
+            raise InputError(name, f"{size} numbers or () for none", repr(given)) from error
+        problem = zone_problem(zone, size)
+        if problem:
+            raise InputError(name, problem.split(", got")[0], repr(given))
+        return zone
 
     @property
     def state(self) -> DetectorState:
@@ -366,7 +391,8 @@ class Detector:
         start = perf_counter()
         prepared = prepare_points(points, self.grid)
         pose, t = check_pose(pose), check_timestamp(timestamp)
-        pillars = voxelize(prepared.points, self.grid)
+        kept_points, ego_points = crop_box(prepared.points, self.ego_point_crop)
+        pillars = voxelize(kept_points, self.grid)
         previous = self._state
         if previous.timestamp is None:
             reason, prev_from_cur, dt = self._next_reset_reason, np.eye(4), 0.0
@@ -379,19 +405,22 @@ class Detector:
         graph_done = perf_counter()
         self._check_outputs(outputs)
         boxes, scores, labels = postprocess(outputs, self.thresholds, self.nms_iou)
+        away = ~centres_in(boxes, self.ego_box_zone)
+        ego_boxes = int(len(boxes) - away.sum())
+        boxes, scores, labels = boxes[away], scores[away], labels[away]
         self._state = DetectorState(
             history={name: np.array(outputs[output], copy=True) for output, name in STATE_FEEDBACK.items()},
             pose=pose, timestamp=t, frames_since_reset=1 if reason else previous.frames_since_reset + 1)
         done = perf_counter()
         diagnostics = Diagnostics(
-            points_in=pillars.points_in,
-            points_dropped={"nonfinite": pillars.dropped_nonfinite,
+            points_in=pillars.points_in + ego_points,
+            points_dropped={"ego": ego_points, "nonfinite": pillars.dropped_nonfinite,
                             "out_of_range": pillars.dropped_out_of_range,
                             "point_overflow": pillars.dropped_point_overflow,
                             "pillar_overflow": pillars.dropped_pillar_overflow},
             pillars=pillars.num_pillars, pillars_dropped=pillars.pillars_dropped,
             history_size=int(inputs[HISTORY_INPUTS[2]].sum()),
-            diffusion_overflow=int(outputs[DIFFUSION_OVERFLOW][0]),
+            diffusion_overflow=int(outputs[DIFFUSION_OVERFLOW][0]), ego_boxes_dropped=ego_boxes,
             reset=reason is not None, reset_reason=reason,
             intensity_scale_applied=prepared.intensity_scale_applied,
             dtype_converted=prepared.dtype_converted, columns_ignored=prepared.columns_ignored,
@@ -412,6 +441,26 @@ class Detector:
             if mismatch:
                 aspect, expected, got = mismatch
                 raise GraphSpecError(self._source, name, f"backend output {aspect}", expected, got)
+
+
+def crop_box(points: np.ndarray, crop: tuple[float, ...]) -> tuple[np.ndarray, int]:
+    """The points outside the box crop (x_min, x_max, y_min, y_max, z_min, z_max), and how many were inside
+    (() crops nothing). The input array is returned as it is when nothing is inside."""
+    if not crop or len(points) == 0:
+        return points, 0
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    inside = ((x >= crop[0]) & (x < crop[1]) & (y >= crop[2]) & (y < crop[3]) & (z >= crop[4])
+              & (z < crop[5]))
+    count = int(inside.sum())
+    return (points[~inside], count) if count else (points, 0)
+
+
+def centres_in(boxes: np.ndarray, zone: tuple[float, ...]) -> np.ndarray:
+    """(n,) bool: the box's BEV centre lies in the zone (x_min, x_max, y_min, y_max); () is nowhere."""
+    if not zone:
+        return np.zeros(len(boxes), dtype=bool)
+    x, y = boxes[:, 0], boxes[:, 1]
+    return (x >= zone[0]) & (x < zone[1]) & (y >= zone[2]) & (y < zone[3])
 
 
 def _warnings(prepared: PreparedPoints, nonfinite: int, pillars_dropped: int, reason: str | None,

@@ -320,8 +320,8 @@ def test_points_dropped_are_counted_by_reason(recorder):
     points = np.r_[inside, [[np.nan, 0, 0, 0]], [[50.0, 0, 0, 0]], [[0, 0, 9.0, 0]]].astype(np.float32)
     found = Detector(recorder).step(points, pose_at(0), 0.0)
     assert found.diagnostics.points_in == 9 and found.diagnostics.pillars == 1
-    assert found.diagnostics.points_dropped == {"nonfinite": 1, "out_of_range": 2, "point_overflow": 2,
-                                                "pillar_overflow": 0}
+    assert found.diagnostics.points_dropped == {"ego": 0, "nonfinite": 1, "out_of_range": 2,
+                                                "point_overflow": 2, "pillar_overflow": 0}
     assert "1 points with NaN or Inf dropped" in found.diagnostics.warnings
 
 
@@ -446,3 +446,37 @@ def test_postprocess_applies_nms_when_asked():
     out = _outputs([[0, 0, 0, 4, 2, 1, 0], [1, 0, 0, 4, 2, 1, 0]], [0.9, 0.7], [0, 0])
     assert len(postprocess(out, np.zeros(3, np.float32))[0]) == 2
     assert len(postprocess(out, np.zeros(3, np.float32), nms_iou=0.5)[0]) == 1
+
+
+def test_the_ego_zones_drop_boxes_centred_on_the_ego_and_its_own_points_and_count_them(recorder):
+    """Points inside the ego's point crop never reach the graph and boxes centred in its box zone are
+    dropped; both counts are in the diagnostics. The zones are the model's unless given; () turns one off,
+    and a malformed one is refused."""
+    from lef_runtime.contract import ego_zones
+    from lef_runtime.detector import crop_box
+
+    zone, crop = ego_zones()
+    away, _ = crop_box(cloud(6), crop)
+    ego_points = np.array([[0.0, 0.0, 1.0, 0.5], [1.0, 0.5, 1.5, 0.5]], dtype=np.float32)
+    points = np.r_[away, ego_points]
+    detector = Detector(recorder, ego_box_zone=zone, ego_point_crop=crop)
+    found = detector.step(points, pose_at(0), 0.0)
+    given = recorder.inputs[-1]
+    assert found.diagnostics.points_dropped["ego"] == 2 and found.diagnostics.points_in == len(points)
+    assert int(given["num_points"].sum()) <= len(points) - 2
+    off = Detector(recorder, ego_box_zone=(), ego_point_crop=())
+    assert off.step(points, pose_at(0), 0.0).diagnostics.points_dropped["ego"] == 0
+    with pytest.raises(InputError, match="ego_box_zone"):
+        Detector(recorder, ego_box_zone=(1.0, 0.0, -1.0, 1.0))
+    with pytest.raises(InputError, match="ego_point_crop"):
+        Detector(recorder, ego_point_crop=(0.0, 1.0))
+
+
+def test_a_box_centred_in_the_ego_zone_is_dropped_and_counted():
+    from lef_runtime.detector import centres_in, crop_box
+
+    boxes = np.array([[0.1, -1.2, 0.8, 4.2, 1.8, 1.5, 0.0], [8.0, 0.0, 0.8, 4.2, 1.8, 1.5, 0.0]])
+    assert centres_in(boxes, (-2.65, 3.25, -1.5, 1.5)).tolist() == [True, False]
+    assert centres_in(boxes, ()).tolist() == [False, False]
+    kept, count = crop_box(np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 3.0, 0.0]]), (-1, 1, -1, 1, -5, 2))
+    assert count == 1 and kept[:, 2].tolist() == [3.0]

@@ -147,8 +147,27 @@ def _counts(n: int, low: int = 1) -> Callable[[str], tuple[int, ...]]:
         except ValueError:
             counts = ()
         if len(counts) != n or min(counts) < low:
-            raise argparse.ArgumentTypeError(f"{n} comma-separated integers >= {low}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated integers >= {low}, got {text!r}")
         return counts
+
+    return parse
+
+
+def _zone(n: int) -> Callable[[str], tuple[float, ...]]:
+    """A parser of n comma-separated numbers in lo, hi pairs, or 'none' (no zone: ())."""
+    def parse(text: str) -> tuple[float, ...]:
+        from lef_runtime.contract import zone_problem
+
+        if text.strip().lower() == "none":
+            return ()
+        try:
+            zone = tuple(float(part) for part in text.split(","))
+        except ValueError:
+            zone = (float("nan"),)
+        problem = zone_problem(zone, n)
+        if problem:
+            raise argparse.ArgumentTypeError(f"expected {problem.split(', got')[0]}, got {text!r}")
+        return zone
 
     return parse
 
@@ -407,6 +426,12 @@ def _add_detect(p: argparse.ArgumentParser) -> None:
     _add_nms(p)
     p.add_argument("--spin", action="store_true", help="let onnxruntime's idle threads spin-wait instead of "
                    "sleeping: faster on a CPU with nothing else to do, slower when other work shares it")
+    p.add_argument("--ego-box-zone", type=_zone(4), default=None, metavar="X0,X1,Y0,Y1",
+                   help="drop the boxes centred in this rectangle (m, vehicle frame; default: the model's "
+                   "ego zone, `lef inspect`; 'none' keeps every box)")
+    p.add_argument("--ego-point-crop", type=_zone(6), default=None, metavar="X0,X1,Y0,Y1,Z0,Z1",
+                   help="drop the points inside this box before detection (default: the model's; 'none' "
+                   "keeps every point)")
     _add_model(p, "print the summary")
 
 
@@ -417,7 +442,8 @@ def _run_detect(args: argparse.Namespace) -> int:
                          points_topic=args.points_topic, pose_topic=args.pose_topic, extrinsic=args.extrinsic,
                          sensor_height=args.sensor_height, pose_file=args.pose_file,
                          score_threshold=args.score_threshold, nms_iou=_nms_iou(args), model=args.model,
-                         threads=args.threads, spin=args.spin, progress=bars)
+                         threads=args.threads, spin=args.spin, ego_box_zone=args.ego_box_zone,
+                         ego_point_crop=args.ego_point_crop, progress=bars)
     _show(args, summary, format_summary)
     if not summary["complete"]:
         print(f"lef detect: incomplete: {'; '.join(summary['problems'])}", file=sys.stderr)

@@ -114,19 +114,22 @@ def run_detect(input_path: str | os.PathLike, output: str | os.PathLike, *,
                extrinsic: str | np.ndarray | None = None, sensor_height: float | None = None,
                pose_file: str | os.PathLike | None = None, score_threshold: float | None = None,
                nms_iou: float | None = NMS_IOU, model: str | os.PathLike | None = None,
-               threads: int = 2, spin: bool = False, progress: Progress = quiet) -> dict:
+               threads: int = 2, spin: bool = False, ego_box_zone: tuple[float, ...] | None = None,
+               ego_point_crop: tuple[float, ...] | None = None, progress: Progress = quiet) -> dict:
     """Detect in every frame of a recording (anything `open_recording` reads) and write the outputs.
 
     extrinsic: a 4x4 sensor-to-vehicle matrix, or the text `parse_extrinsic` reads. Returns the summary,
     JSON-ready: frames read and with errors, the reader's report (skipped by reason, complete or where
     it stopped, warnings), format, extrinsic source, frame statistics (latency p50/p90 ...), and
-    "complete" with the "problems" that make a run incomplete.
+    "complete" with the "problems" that make a run incomplete. ego_box_zone and ego_point_crop replace
+    the model's ego zones (`Detector`).
     """
     input_path, output = Path(input_path), Path(output)
     jsonl_path = None if jsonl is None else Path(jsonl)
     pictures = None if png_dir is None else Path(png_dir)
     given = parse_extrinsic(extrinsic) if isinstance(extrinsic, str) else extrinsic
-    detector = Detector(model, threads=threads, spin=spin, score_threshold=score_threshold, nms_iou=nms_iou)
+    detector = Detector(model, threads=threads, spin=spin, score_threshold=score_threshold, nms_iou=nms_iou,
+                        ego_box_zone=ego_box_zone, ego_point_crop=ego_point_crop)
     recording = open_recording(input_path, points_topic=points_topic, pose_topic=pose_topic,
                                extrinsic=given, sensor_height=sensor_height, pose_file=pose_file)
     _check_paths(input_path, output, jsonl_path, pictures)

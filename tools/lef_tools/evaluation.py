@@ -140,6 +140,9 @@ def frame_stats(diagnostics: Sequence[Diagnostics], detection_counts: Sequence[i
         # cells the voxel diffusion wanted beyond its capacity (left without a token), and how often
         "diffusion_overflow_per_frame": spread([d.diffusion_overflow for d in diagnostics]),
         "diffusion_overflow_frames": sum(d.diffusion_overflow > 0 for d in diagnostics),
+        # what the ego zones dropped (Detector): boxes centred on the ego, the ego's own points
+        "ego_boxes_dropped": sum(d.ego_boxes_dropped for d in diagnostics),
+        "ego_points_dropped": sum(d.points_dropped.get("ego", 0) for d in diagnostics),
     }
 
 
@@ -180,6 +183,8 @@ def format_stats(stats: dict) -> str:
         f"{'history tokens/frame':<24}mean {number(h['mean'])}",
         f"{'pillars/frame':<24}mean {number(p['mean'])} (max {number(p['max'], 0)})",
     ]
+    lines.append(f"{'ego zones dropped':<24}{stats['ego_boxes_dropped']} boxes, "
+                 f"{stats['ego_points_dropped']} points")
     o = stats["diffusion_overflow_per_frame"]
     lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} frames, "
                  f"mean {number(o['mean'])} cells (max {number(o['max'], 0)})")

@@ -14,12 +14,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from lef_runtime import contract
 from scipy.spatial import cKDTree
 
 from .sim_config import SimConfig
 
 VEHICLE, PEDESTRIAN, CYCLIST = 0, 1, 2
-EGO_BOX = (0.3, 0.0, 4.9, 2.0)  # ego footprint in its own frame: x centre, y centre, length, width
+EGO_BOX = contract.EGO_BOX  # ego footprint in its own frame: x centre, y centre, length, width
 _SUBSTEPS = 4  # flow integration steps per frame
 _ROAD_STEP = 1.0  # metres between road centreline samples
 _MARGIN = 150.0  # road built beyond the ego's first and last positions
