@@ -291,3 +291,22 @@ def test_against_times_both_graphs_on_the_same_recorded_inputs_in_turn(small_onn
     assert compare_graphs(small_onnx, small_onnx, real, 0, 1, 1)["frames"] == 2
     with pytest.raises(InputError, match="warm-up"):
         compare_graphs(small_onnx, small_onnx, frames, 3, 1, 1)
+
+
+def test_fitting_the_pillars_to_a_smaller_capacity_is_what_the_voxelizer_gives_at_it():
+    """Cut to P rows, the inputs of a larger capacity are the voxelizer's at P (nearest pillars first);
+    padded, the extra rows are empty."""
+    from dataclasses import replace
+
+    from lef_runtime.voxelize import voxelize
+    from lef_tools.compare import fit_pillars
+
+    rng = np.random.default_rng(3)
+    points = np.column_stack([rng.uniform(-6, 6, (800, 2)), rng.uniform(-1, 1, 800), rng.random(800)])
+    big, small = (voxelize(points.astype(np.float32), replace(SMALL_GRID, max_pillars=p)).as_inputs()
+                  for p in (400, 60))
+    cut = fit_pillars(big, 60)
+    for name in ("points", "num_points", "pillar_coords"):
+        assert np.array_equal(cut[name], small[name]), name
+    padded = fit_pillars(small, 100)
+    assert padded["num_points"].shape == (100,) and int(padded["num_points"][60:].sum()) == 0

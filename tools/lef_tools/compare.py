@@ -32,18 +32,36 @@ def graph_inputs(model: str, frames: Sequence[RawFrame], warmup: int, threads: i
     return recording.inputs[warmup:]
 
 
+PILLAR_INPUTS = (c.POINTS, c.NUM_POINTS, c.PILLAR_COORDS)
+
+
+def fit_pillars(feed: dict[str, np.ndarray], capacity: int) -> dict[str, np.ndarray]:
+    """The inputs with the pillar rows cut or zero-padded to `capacity` P. The voxelizer ranks the pillars
+    nearest first, so the first P rows are what a graph of capacity P would be given."""
+    fitted = dict(feed)
+    for name in PILLAR_INPUTS:
+        rows = feed[name][:capacity]
+        pad = np.zeros((capacity - len(rows), *rows.shape[1:]), dtype=rows.dtype)
+        fitted[name] = np.ascontiguousarray(np.concatenate([rows, pad])) if len(pad) else rows
+    return fitted
+
+
 def alternate(models: dict[str, str], feeds: Sequence[dict[str, np.ndarray]], rounds: int, threads: int
               ) -> dict[str, list[float]]:
     """Milliseconds of every run of each graph: one untimed run of each on the first feed, then `rounds`
-    rounds in which every feed goes through each graph in turn."""
+    rounds in which every feed goes through each graph in turn (its pillar rows fitted to the graph's
+    capacity P, `fit_pillars`)."""
     sessions = {name: ort.InferenceSession(path, session_options(threads), providers=["CPUExecutionProvider"])
                 for name, path in models.items()}
-    for session in sessions.values():
-        session.run(None, feeds[0])
+    own = {name: [fit_pillars(feed, next(i.shape[0] for i in session.get_inputs() if i.name == c.NUM_POINTS))
+                  for feed in feeds] for name, session in sessions.items()}
+    for name, session in sessions.items():
+        session.run(None, own[name][0])
     times: dict[str, list[float]] = {name: [] for name in sessions}
     for _ in range(rounds):
-        for feed in feeds:
+        for i in range(len(feeds)):
             for name, session in sessions.items():
+                feed = own[name][i]
                 start = time.perf_counter()
                 session.run(None, feed)
                 times[name].append(1e3 * (time.perf_counter() - start))
