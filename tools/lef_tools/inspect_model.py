@@ -107,10 +107,17 @@ def inspect_model(path: str | os.PathLike) -> dict:
         "class_names": list(grid.class_names),
         "thresholds": {"score": meta.score_threshold, "class_scores": list(meta.class_score_thresholds),
                        "foreground": meta.foreground_threshold},
+        "ego": {"box_zone": list(meta.ego_box_zone), "point_crop": list(meta.ego_point_crop)},
         "inputs": tensors(backend.session.get_inputs()), "outputs": tensors(backend.session.get_outputs()),
         "training": meta.training, "git_revision": meta.git_revision,
         **read_onnx_header(path),
     }
+
+
+def _zone(zone: list[float]) -> str:
+    if not zone:
+        return "none"
+    return " ".join(f"[{lo:g}, {hi:g})" for lo, hi in zip(zone[::2], zone[1::2], strict=True))
 
 
 def format_inspection(info: dict) -> str:
@@ -133,6 +140,8 @@ def format_inspection(info: dict) -> str:
         f"{'points':<14}{', '.join(info['point_features'])}; intensity scale {info['intensity_scale']:g}",
         f"{'classes':<14}{', '.join(info['class_names'])}",
         f"{'thresholds':<14}score {t['score']:g} (per class: {class_scores}), foreground {t['foreground']:g}",
+        f"{'ego zones':<14}boxes centred in x, y {_zone(info['ego']['box_zone'])}; points in x, y, z "
+        f"{_zone(info['ego']['point_crop'])} (dropped by the runtime)",
     ]
     for kind in ("inputs", "outputs"):
         lines.append(kind)
