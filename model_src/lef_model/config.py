@@ -73,6 +73,7 @@ class ModelConfig:
     head_stride: int = 1
     dense_blocks: int = 2
     dense_kernel: int = 5
+    dense_pool: str = "mean"  # how a stride-2 cell joins its children: "mean" or "concat" (dense_head.py)
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:
@@ -92,6 +93,8 @@ class ModelConfig:
         if self.diffusion_kernel and min(self.diffusion_seeds, self.diffusion_capacity) < 1:
             raise ValueError(f"diffusion_seeds and diffusion_capacity must be at least 1, got "
                              f"{self.diffusion_seeds} and {self.diffusion_capacity}")
+        if self.dense_pool not in ("mean", "concat"):
+            raise ValueError(f"dense_pool must be mean or concat, got {self.dense_pool!r}")
         if self.head_stride not in (1, 2):
             raise ValueError(f"head_stride must be 1 or 2, got {self.head_stride}")
         if self.head_stride == 2 and (self.diffusion_kernel or self.grid.rows % 2 or self.grid.cols % 2

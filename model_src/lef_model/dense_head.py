@@ -45,11 +45,21 @@ class DenseBlock(nn.Module):
 
 class DenseHead(nn.Module):
     """Stride-1 tokens -> the features of every stride-2 cell, (H * W, d), row-major, with the cells'
-    coords (H * W, 2), validity (all true) and index map (the identity)."""
+    coords (H * W, 2), validity (all true) and index map (the identity).
 
-    def __init__(self, dim: int, blocks: int, kernel: int) -> None:
+    pool "mean": a cell holds the mean of its present children. "concat": a linear layer of its four
+    children side by side (absent ones zero), so the cell keeps which child saw what; it starts as the
+    mean of the four."""
+
+    def __init__(self, dim: int, blocks: int, kernel: int, pool: str = "mean") -> None:
         super().__init__()
         self.blocks = nn.Sequential(*(DenseBlock(dim, kernel) for _ in range(blocks)))
+        self.join = None
+        if pool == "concat":
+            self.join = nn.Linear(4 * dim, dim)
+            with torch.no_grad():
+                self.join.weight.copy_(torch.cat([torch.eye(dim) / 4] * 4, dim=1))
+                self.join.bias.zero_()
 
     def forward(self, x: Tensor, index: Tensor, shape: tuple[int, int]
                 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -63,7 +73,10 @@ class DenseHead(nn.Module):
         child = index[: rows * cols].reshape(h, 2, w, 2).permute(1, 3, 0, 2).reshape(4, h * w)
         present = (child < t).to(x.dtype).sum(dim=0)[:, None]  # (h * w, 1)
         slabs = take_rows(x, child)  # (4, h * w, d)
-        pooled = (slabs[0] + slabs[1] + slabs[2] + slabs[3]) / present.clamp(min=1.0)  # empty cells: 0
+        if self.join is None:
+            pooled = (slabs[0] + slabs[1] + slabs[2] + slabs[3]) / present.clamp(min=1.0)  # empty cells: 0
+        else:
+            pooled = self.join(torch.cat([slabs[0], slabs[1], slabs[2], slabs[3]], dim=1))
         dense = self.blocks(pooled.T.reshape(1, d, h, w)).reshape(d, h * w).T  # (h * w, d)
         cell = torch.arange(h * w, device=x.device)
         coords = torch.stack([cell // w, cell % w], dim=1)

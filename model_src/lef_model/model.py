@@ -70,7 +70,8 @@ class LEF(nn.Module):
         self.fusion = FusionStage(cfg) if cfg.fusion in ("late_to_early", "late_to_late") else None
         self.backbone = Backbone(cfg)
         self.diffusion = Diffusion(cfg) if cfg.diffusion_kernel else None
-        self.dense = DenseHead(d, cfg.dense_blocks, cfg.dense_kernel) if cfg.head_stride == 2 else None
+        self.dense = (DenseHead(d, cfg.dense_blocks, cfg.dense_kernel, cfg.dense_pool) if cfg.head_stride == 2
+                      else None)
         self.heads = Heads(d, len(cfg.grid.class_names), iou=bool(cfg.iou_alpha), axis=cfg.heading == "axis")
 
     def forward(self, inputs: dict[str, Tensor], dense: bool = True) -> dict[str, Tensor]:

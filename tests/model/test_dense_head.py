@@ -97,3 +97,16 @@ def test_a_stride_1_checkpoint_warm_starts_the_dense_model_with_offsets_in_coars
         want, got = sparse.state_dict()[name], dense.state_dict()[name]
         torch.testing.assert_close(got[:2], want[:2] / 2)
         torch.testing.assert_close(got[2:], want[2:])
+
+
+def test_the_concat_join_starts_as_the_mean_of_all_four_children():
+    coords = torch.tensor([[0, 0], [0, 1], [1, 1], [0, 0]])
+    valid = torch.tensor([True, True, True, False])
+    x = torch.tensor([[1.0, 2.0], [3.0, 4.0], [5.0, 9.0], [0.0, 0.0]])
+    index = index_map(cell_ids(coords, valid, 4, 16), 16)
+    with torch.no_grad():
+        features = DenseHead(2, blocks=1, kernel=3, pool="concat")(x, index, (4, 4))[0]
+    torch.testing.assert_close(features[0], torch.tensor([9.0 / 4, 15.0 / 4]))
+    assert float(features[1:].abs().sum()) == 0.0
+    with pytest.raises(ValueError, match="dense_pool"):
+        dense_config(dense_pool="max")

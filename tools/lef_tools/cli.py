@@ -98,6 +98,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    "2, every cell of the stride-2 grid after --dense-blocks convolutions (no diffusion)")
     p.add_argument("--dense-blocks", type=COUNT, default=2,
                    help="depthwise 5 x 5 residual blocks of the stride-2 head (default 2)")
+    p.add_argument("--dense-pool", default="mean", choices=["mean", "concat"],
+                   help="how a stride-2 cell of that head joins its 4 stride-1 children: their mean "
+                   "(default) or a linear layer of the four side by side")
     p.add_argument("--stage-blocks", type=_counts(4, low=0), default=None, metavar="N,N,N,N",
                    help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
                    "with --init, the blocks the checkpoint has start from its weights")
@@ -200,7 +203,8 @@ def _run_train(args: argparse.Namespace) -> int:
     from lef_model.config import variant_config
     from lef_model.train import TrainConfig, train
 
-    shape = {"head_stride": 2, "dense_blocks": args.dense_blocks, "diffusion_kernel": 0} \
+    shape = {"head_stride": 2, "dense_blocks": args.dense_blocks, "dense_pool": args.dense_pool,
+             "diffusion_kernel": 0} \
         if args.head_stride == 2 else {}
     if args.stage_blocks is not None:
         shape["stage_blocks"] = args.stage_blocks
