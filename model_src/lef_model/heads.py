@@ -11,8 +11,8 @@ from torch import Tensor, nn
 from .sparse import lookup, mask_rows, take_rows
 
 REG_DIM = 8  # dx, dy (cells), z (m), log l, log w, log h, then the heading: sin, cos of θ, or of 2θ
-AXIS_REG_DIM = REG_DIM + 1  # heading "axis": sin 2θ, cos 2θ and a direction logit (> 0: θ within 90° of
-# the axis angle atan2(sin 2θ, cos 2θ) / 2, which lies in (-90°, 90°])
+# (heading "axis": then a 9th column, the direction logit: > 0 where θ lies within 90° of the axis angle
+# atan2(sin 2θ, cos 2θ) / 2, in (-90°, 90°])
 
 
 def mlp_head(dim: int, out: int, bias: float = 0.0) -> nn.Sequential:

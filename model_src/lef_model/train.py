@@ -34,7 +34,7 @@ LENGTH_SIGMA_DIVISOR = 12.0  # "long" targets: the heatmap's sigma along a box i
 @dataclass(frozen=True)
 class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 2400  # schedule length (the shipped run stopped at 2000: 2.7 s a step here, one thread)
+    steps: int = 2400  # schedule length: the optimiser steps of the warm-up and the cosine decay
     accumulate: int = 2  # samples per optimiser step (per process)
     lr: float = 2e-3  # peak learning rate
     weight_decay: float = 0.01

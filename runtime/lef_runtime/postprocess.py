@@ -15,7 +15,7 @@ from .geometry import wrap_angle
 from .iou import bev_iou
 
 # the runtime's default per-class rotated-BEV NMS IoU: on the bundled model's held-out seeds it adds
-# 0.7 vehicle LEVEL_1 3D AP, and moves pedestrians and cyclists by 0.1 (results/model_card.md)
+# 0.8 vehicle LEVEL_1 3D AP (3.8 on vehicles longer than 7 m) and moves no class down (README, model card)
 NMS_IOU = 0.1
 
 
