@@ -27,6 +27,7 @@ BAD_ARGUMENTS = [
     ("detect", ["in.mcap", "-o", "out.mcap", "--ego-box-zone", "1,0,-1,1"], "--ego-box-zone"),
     ("detect", ["in.mcap", "-o", "out.mcap", "--ego-point-crop", "0,1"], "--ego-point-crop"),
     ("train", ["-o", "runs/x", "--stage-blocks", "0,2,1"], "--stage-blocks"),
+    ("train", ["-o", "runs/x", "--diffusion-kernel", "4"], "--diffusion-kernel"),
     ("ship", ["--checkpoint", "x.pt", "-o", "y.pt", "--coarse-capacity", "0,1,1"], "--coarse-capacity"),
     ("bench", ["--rounds", "0"], "--rounds"),
     ("eval", ["--frames", "0"], "--frames"),

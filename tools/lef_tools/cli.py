@@ -101,6 +101,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dense-pool", default="mean", choices=["mean", "concat"],
                    help="how a stride-2 cell of that head joins its 4 stride-1 children: their mean "
                    "(default) or a linear layer of the four side by side")
+    p.add_argument("--diffusion-kernel", type=_odd_kernel, default=None, metavar="K",
+                   help="the voxel diffusion's K x K neighbourhood for the stride-1 head (odd K; 0: no "
+                   "diffusion; default: ModelConfig's 9)")
     p.add_argument("--stage-blocks", type=_counts(4, low=0), default=None, metavar="N,N,N,N",
                    help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
                    "with --init, the blocks the checkpoint has start from its weights")
@@ -208,6 +211,8 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.head_stride == 2 else {}
     if args.stage_blocks is not None:
         shape["stage_blocks"] = args.stage_blocks
+    if args.diffusion_kernel is not None:
+        shape["diffusion_kernel"] = args.diffusion_kernel
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
                                            local_conv=args.local_conv, heading=args.heading, **shape),
                       seed=args.seed,
