@@ -78,13 +78,14 @@ def ego_zones(box: tuple[float, ...] = EGO_BOX, height: float = EGO_HEIGHT_M, ma
 
 
 def zone_problem(zone: tuple[float, ...], size: int) -> str | None:
-    """What is wrong with an ego zone of `size` values (lo, hi pairs), or None; () is off."""
+    """What an ego zone of `size` values (lo, hi pairs) should have been, when it is not; None when it is
+    one; () is off."""
     if len(zone) == 0:
         return None
     if len(zone) != size or not all(math.isfinite(v) for v in zone):
-        return f"{size} finite numbers (lo, hi pairs) or () for none, got {list(zone)}"
+        return f"{size} finite numbers (lo, hi pairs) or () for none"
     if any(zone[i] >= zone[i + 1] for i in range(0, size, 2)):
-        return f"each lo below its hi, got {list(zone)}"
+        return "each lo below its hi"
     return None
 
 
@@ -222,9 +223,10 @@ class ModelMetadata:
 
     def __post_init__(self) -> None:
         for name, size in (("ego_box_zone", 4), ("ego_point_crop", 6)):
-            problem = zone_problem(getattr(self, name), size)
+            zone = getattr(self, name)
+            problem = zone_problem(zone, size)
             if problem:
-                raise ValueError(f"{name}: {problem}")
+                raise ValueError(f"{name}: expected {problem}, got {list(zone)}")
 
     def to_props(self) -> dict[str, str]:
         """Flatten to string key/value pairs for ONNX `metadata_props`."""

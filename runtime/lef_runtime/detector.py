@@ -364,7 +364,7 @@ class Detector:
             raise InputError(name, f"{size} numbers or () for none", repr(given)) from error
         problem = zone_problem(zone, size)
         if problem:
-            raise InputError(name, problem.split(", got")[0], repr(given))
+            raise InputError(name, problem, repr(given))
         return zone
 
     @property

@@ -172,7 +172,7 @@ def _zone(n: int) -> Callable[[str], tuple[float, ...]]:
             zone = (float("nan"),)
         problem = zone_problem(zone, n)
         if problem:
-            raise argparse.ArgumentTypeError(f"expected {problem.split(', got')[0]}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"expected {problem}, got {text!r}")
         return zone
 
     return parse
