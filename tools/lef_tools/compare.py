@@ -89,8 +89,9 @@ def compare_graphs(model: str | os.PathLike, against: str | os.PathLike, frames:
             "ratio": p50["model"] / p50["against"], "inputs_from": inputs_from,
             "history_tokens": [int(f[c.HISTORY_VALID].sum()) for f in feeds],
             "pillars": [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds],
-            "method": f"graph inputs recorded from the Detector loop on the {inputs_from} graph, pillar rows "
-                      "fitted to each graph's P; each round runs every frame through one graph, then the other"}
+            "method": f"graph inputs recorded from the Detector loop on the {inputs_from} graph, pillar "
+                      "rows fitted to each graph's P; each round runs every frame through one graph, then "
+                      "the other"}
 
 
 def recording_frames(path: str | os.PathLike, count: int) -> list[RawFrame]:
