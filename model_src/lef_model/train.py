@@ -16,7 +16,7 @@ import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
-from lef_tools.sim_config import SENSOR_PRESETS, SimConfig, sensor_preset
+from lef_tools.sim_config import SENSOR_PRESETS, WORLDS, SimConfig, sensor_preset
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -57,6 +57,7 @@ class TrainConfig:
     # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
     sensors: tuple[str, ...] = ()
     parked_rows: float = 0.0  # SimConfig.parked_row_share of every training sequence (0: the validation's)
+    world: str = "validation"  # the named world (sim_config.WORLDS) of every training sequence: its clutter
     # a checkpoint whose weights start a new run (not a resumed one), matched by name (LEF from the
     # single-frame model: the fusion stage stays fresh and starts as the identity); "" = random
     init: str = ""
@@ -80,6 +81,8 @@ class TrainConfig:
             raise InputError("parked_rows", "a share in [0, 1]", repr(self.parked_rows))
         if self.targets not in TARGETS:
             raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
+        if self.world not in WORLDS:
+            raise InputError("world", f"one of {sorted(WORLDS)}", repr(self.world))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
         if unknown:
             raise InputError("sensors", f"names from {sorted(SENSOR_PRESETS)}", ", ".join(unknown))
@@ -93,15 +96,19 @@ class TrainConfig:
         values.setdefault("targets", "round")  # a run from before TrainConfig.targets
         values.setdefault("rotate", 0.0)  # ... and before TrainConfig.rotate
         values.setdefault("rotate_share", 1.0)  # ... and before TrainConfig.rotate_share
+        values.setdefault("world", "validation")  # ... and before TrainConfig.world
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
         """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
-        or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper."""
+        or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper, in
+        the named `world`."""
+        clutter = WORLDS[self.world]
         if not self.sensors:
-            return SimConfig(parked_row_share=self.parked_rows) if self.parked_rows else None
+            return (SimConfig(parked_row_share=self.parked_rows, clutter=clutter)
+                    if self.parked_rows or clutter.any else None)
         pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
-        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows)
+        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows, clutter=clutter)
 
     def crop_model(self) -> ModelConfig:
         """The model config trained on: the deployed one on the crop grid."""

@@ -227,6 +227,20 @@ def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx
     assert json.loads(out.read_text()) == report
 
 
+def test_eval_scores_in_the_named_world(small_onnx, capsys):
+    """`lef eval --world clutter` draws the same labelled objects among the clutter: the same ground truth
+    count, more points, and the settings name the world."""
+    argv = ["eval", "--seeds", "3", "--frames", "1", "--model", str(small_onnx)]
+    _, plain = run_json(capsys, argv)
+    code, clutter = run_json(capsys, [*argv, "--world", "clutter"])
+    assert code == 0 and plain["settings"]["world"] == "validation" and clutter["settings"]["world"] == "clutter"
+    count = [{c: r["results"]["classes"][c]["LEVEL_2"]["num_gt"] for c in r["results"]["classes"]}
+             for r in (plain, clutter)]
+    assert count[0] == count[1]
+    points = [r["sequences"][0]["points_per_frame"]["mean"] for r in (plain, clutter)]
+    assert points[1] > points[0], points
+
+
 def test_eval_runs_the_runtimes_nms_by_default_and_no_nms_turns_it_off(small_onnx, capsys):
     """`lef eval` runs NMS at 0.1 unless told otherwise: it drops overlapping detections that `--no-nms`
     keeps, `--nms-iou 0.9` keeps more of them, and the settings say which ran."""

@@ -31,6 +31,8 @@ BAD_ARGUMENTS = [
     ("ship", ["--checkpoint", "x.pt", "-o", "y.pt", "--coarse-capacity", "0,1,1"], "--coarse-capacity"),
     ("bench", ["--rounds", "0"], "--rounds"),
     ("eval", ["--frames", "0"], "--frames"),
+    ("eval", ["--world", "city"], "--world"),
+    ("simulate", ["-o", "x.mcap", "--world", "city"], "--world"),
     ("eval", ["--score-threshold", "1.5"], "--score-threshold"),
     ("bench", ["--warmup", "-1"], "--warmup"),
     ("bench", ["--frames", "0"], "--frames"),

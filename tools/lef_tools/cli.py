@@ -19,7 +19,7 @@ from lef_runtime.errors import LefError
 from lef_runtime.postprocess import NMS_IOU
 
 from .progress import bars, to_stderr
-from .sim_config import SENSOR_PRESETS
+from .sim_config import SENSOR_PRESETS, WORLDS
 
 FAILED, INCOMPLETE = 1, 3  # exit codes (0: done; 2: a usage error, which argparse reports and exits with)
 
@@ -143,6 +143,15 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parked-rows", type=_number(float, 0.0, 1.0), default=0.0,
                    help="the share of kerbs in the training world lined with parked cars bumper to bumper, "
                    "as on city streets (default 0: the validation world's scattered parking)")
+    _add_world(p, "the world every training sequence is drawn in")
+
+
+def _add_world(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--world", default="validation", choices=sorted(WORLDS),
+                   help=f"{what}: validation (default; every figure of the project is measured in it) or "
+                   "clutter (adds poles, sign posts, bollards, hydrants, bins, trees, hedges, bushes, "
+                   "fences, parked bicycles and motorcycles, café terraces and the ego's own returns: hard "
+                   "negatives)")
 
 
 def _counts(n: int, low: int = 1) -> Callable[[str], tuple[int, ...]]:
@@ -217,7 +226,7 @@ def _run_train(args: argparse.Namespace) -> int:
                                            local_conv=args.local_conv, heading=args.heading, **shape),
                       seed=args.seed,
                       threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
-                      sensors=args.sensors, parked_rows=args.parked_rows, init=args.init,
+                      sensors=args.sensors, parked_rows=args.parked_rows, world=args.world, init=args.init,
                       corner_weight=args.corner_weight,
                       targets=args.targets, rotate=args.rotate,
                       rotate_share=args.rotate_share)
@@ -363,6 +372,7 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", default=None, choices=sorted(SENSOR_PRESETS),
                    help="a real sensor's beams, azimuth steps and mounting height (default: the simulator's "
                    "64-beam sensor)")
+    _add_world(p, "the world simulated")
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
@@ -371,7 +381,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from .sim import Sequence, SimConfig, iter_sequence
     from .sim_config import sensor_preset
 
-    config = sensor_preset(args.sensor) if args.sensor else SimConfig()
+    clutter = WORLDS[args.world]
+    config = sensor_preset(args.sensor, clutter=clutter) if args.sensor else SimConfig(clutter=clutter)
     frames = list(bars(iter_sequence(args.seed, args.frames, config), "simulate", args.frames, "frame"))
     counts = write_sequence_mcap(Sequence(seed=args.seed, config=config, frames=frames), args.output)
     print(f"wrote {args.output}: {counts}")
@@ -499,6 +510,7 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="evaluate a training checkpoint (last.pt) in PyTorch instead of a model file "
                    "(train extra)")
+    _add_world(p, "the world the validation sequences are drawn in")
     _add_model(p, "print the full results and settings")
 
 
@@ -513,15 +525,16 @@ def _run_eval(args: argparse.Namespace) -> int:
 
         model = checkpoint_backend(args.checkpoint, args.threads)
     report = evaluate_model(model, parse_seeds(args.seeds), args.frames, args.threads,
-                            score_threshold=args.score_threshold, nms_iou=_nms_iou(args), progress=bars)
+                            score_threshold=args.score_threshold, nms_iou=_nms_iou(args), world=args.world,
+                            progress=bars)
     if args.output:
         write_json(args.output, report)
     if args.json:
         _print_json(report)
     else:
         settings = report["settings"]
-        print(f"lef eval: model {settings['model']}, seeds {args.seeds}, {settings['frames']} frames each "
-              f"(ground truth inside the model's grid)")
+        print(f"lef eval: model {settings['model']}, seeds {args.seeds} of the {args.world} world, "
+              f"{settings['frames']} frames each (ground truth inside the model's grid)")
         print(format_table(report["results"]))
         if args.output:
             print(f"wrote {args.output}")
@@ -565,6 +578,25 @@ def _run_sim_vs_real(args: argparse.Namespace) -> int:
     report = compare(args.data, args.output, args.real, args.seed)
     write_json(Path(args.output) / f"sim_vs_real_{args.real}.json", report)
     _print_json(report)
+    return 0
+
+
+def _add_clutter_vs_real(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True,
+                   help="the folder of labelled real frames (as ../shared/data/real)")
+    p.add_argument("--model", default=None,
+                   help="the .onnx whose phantoms are drawn (default: the bundled model)")
+    _add_output(p, "the folder for clutter_vs_real.png and .json", folder=True, required=True)
+
+
+def _run_clutter_vs_real(args: argparse.Namespace) -> int:
+    from .clutter_vs_real import clutter_vs_real
+    from .evaluation import write_json
+
+    report = clutter_vs_real(args.data, args.output, args.model)
+    write_json(Path(args.output) / "clutter_vs_real.json", report)
+    print(f"wrote {report['picture']}: {len(report['simulated'])} simulated things, "
+          f"{len(report['real_phantoms'])} real phantom boxes")
     return 0
 
 
@@ -696,6 +728,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
                   _add_eval_real, _run_eval_real),
     "sim-vs-real": ("a real labelled sweep beside a simulated one: pictures and figures of the gap",
                     _add_sim_vs_real, _run_sim_vs_real),
+    "clutter-vs-real": ("the simulator's street clutter beside the phantom boxes on real frames: one picture",
+                        _add_clutter_vs_real, _run_clutter_vs_real),
     "diagnose": ("which stage loses the objects: swap test, centre cells, centre error (train extra)",
                  _add_diagnose, _run_diagnose),
     "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",

@@ -25,6 +25,7 @@ from lef_runtime.postprocess import NMS_IOU
 from .metrics import evaluate
 from .progress import Progress, quiet
 from .sim import Frame, SimConfig, iter_sequence
+from .sim_config import world_clutter
 from .timing import percentiles
 
 VALIDATION_SEED_LIMIT = 1_000_000  # training uses seeds from here on (lef_model.train.TRAIN_SEED_BASE)
@@ -193,8 +194,10 @@ def format_stats(stats: dict) -> str:
 
 def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAULT_SEEDS, frames: int = 50,
                    threads: int = 2, *, score_threshold: float | None = None,
-                   nms_iou: float | None = NMS_IOU, progress: Progress = quiet) -> dict:
+                   nms_iou: float | None = NMS_IOU, world: str = "validation",
+                   progress: Progress = quiet) -> dict:
     """Run the model over the simulated validation sequences `seeds` of `frames` frames each and score it.
+    world: the named world they are drawn in (sim_config.WORLDS).
 
     model: a .onnx path, None for the bundled model, or a backend (`lef eval --checkpoint`: the PyTorch
     reference); score_threshold overrides the model's default; nms_iou is the runtime's per-class rotated-BEV
@@ -208,13 +211,14 @@ def evaluate_model(model: str | os.PathLike | None, seeds: Sequence[int] = DEFAU
     on_file = model is None or isinstance(model, (str, os.PathLike))  # else a backend, threads its own
     detector = Detector(model, threads=threads if on_file else None, score_threshold=score_threshold,
                         nms_iou=nms_iou)
-    runs = [run_sequence(detector, seed, frames, progress=progress)
+    config = SimConfig(clutter=world_clutter(world))
+    runs = [run_sequence(detector, seed, frames, config=config, progress=progress)
             for seed in progress(seeds, "sequences", len(seeds), "seq")]
     results = evaluate([g for run in runs for g in run.ground_truth],
                        [p for run in runs for p in run.predictions])
     grid = detector.grid
     settings = {
-        "model": model_name(detector), "seeds": seeds, "frames": frames,
+        "model": model_name(detector), "seeds": seeds, "frames": frames, "world": world,
         "threads": threads, "score_thresholds": dict(zip(grid.class_names,
                                                          map(float, detector.thresholds), strict=True)),
         "nms_iou": detector.nms_iou, "ground_truth": "boxes whose centre lies inside the model's grid",

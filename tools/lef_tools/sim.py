@@ -57,10 +57,10 @@ def iter_sequence(seed: int, num_frames: int, config: SimConfig | None = None) -
     rng = np.random.default_rng(seed)
     world = build_world(rng, num_frames, config)
     rays = RayGrid(np.deg2rad(config.beam_elevations_deg()), config.azimuth_steps, config.sensor_height)
-    ego_mask = _ego_mask(rays, config.sensor_height)
+    ego = rays.cast(ego_body(config.sensor_height, mirrors=config.clutter.ego_return_share > 0), np.inf)
     tilt = ground_tilt(seed, config.max_tilt_deg)
     for k in range(num_frames):
-        yield _render(world, k, rays, ego_mask, rng, config, tilt)
+        yield _render(world, k, rays, ego, rng, config, tilt)
 
 
 def ground_tilt(seed: int, max_deg: float) -> np.ndarray | None:
@@ -74,14 +74,11 @@ def ground_tilt(seed: int, max_deg: float) -> np.ndarray | None:
     return np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]]) @ np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
 
 
-def _ego_mask(rays: RayGrid, sensor_height: float) -> np.ndarray:
-    """(R,) bool: rays blocked by the ego vehicle's own body, which returns nothing (as in Waymo data)."""
-    return rays.cast(ego_body(sensor_height), max_range=np.inf).part >= 0
-
-
-def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.random.Generator,
+def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Generator,
             config: SimConfig, tilt: np.ndarray | None = None) -> Frame:
     """Frame k of a world: ray-cast the sweep, add noise, dropout and intensity, and the ground truth.
+    ego: the rays cast against the ego's own body, which blocks them; they return nothing (as in Waymo
+    data), or, for a share `config.clutter.ego_return_share` drawn each frame, a point on the body.
     tilt (3, 3): the ground and every box centre (the ground truth's too) turned by it about the origin;
     the boxes stay upright."""
     ex, ey, eyaw = world.ego_poses[k]
@@ -97,23 +94,39 @@ def _render(world: World, k: int, rays: RayGrid, ego_mask: np.ndarray, rng: np.r
     moving[:, 6] = movers[owner, 2]
     boxes = np.concatenate([world.static_box, moving])  # (K, 7) world
     intensity = np.concatenate([world.static_intensity, world.part_intensity])
+    scatter = np.concatenate([world.static_scatter, np.zeros(len(moving))])
     plate = np.concatenate([np.zeros(len(world.static_box), dtype=bool), world.part_plate])
     reach = config.max_range + np.hypot(boxes[:, 3], boxes[:, 4])
     near = np.hypot(boxes[:, 0] - ex, boxes[:, 1] - ey) < reach
     boxes = transform_boxes(to_vehicle, boxes[near])
-    intensity, plate = intensity[near], plate[near]
+    intensity, plate, scatter = intensity[near], plate[near], scatter[near]
 
     if tilt is not None:
         boxes[:, :3] = boxes[:, :3] @ tilt.T
     hits = rays.cast(boxes, config.max_range, None if tilt is None else tilt[:, 2])
+    ego_mask = ego.part >= 0
     keep = (hits.range < config.max_range) & ~ego_mask & (rng.random(rays.num_rays) >= config.beam_dropout)
+    ranges, own = hits.range, None
+    if config.clutter.ego_return_share > 0:  # no draw without it: the validation world's noise stays
+        own = ego_mask & (rng.random(rays.num_rays) < config.clutter.ego_return_share)
+        keep |= own
+        ranges = np.where(own, ego.range, hits.range)
     ray = np.flatnonzero(keep)
-    distance = hits.range[ray] + rng.normal(0.0, config.range_noise, len(ray))
+    distance = ranges[ray] + rng.normal(0.0, config.range_noise, len(ray))
+    if scatter.any():  # leaves: the return comes from inside them (no draw in a world without any)
+        hit = hits.part[ray]
+        depth = np.where(hit >= 0, scatter[np.maximum(hit, 0)], 0.0)
+        if own is not None:
+            depth[own[ray]] = 0.0
+        distance += np.minimum(rng.exponential(1.0, len(ray)), 3.0) * depth  # at most 3 means deep
     xyz = rays.directions[ray] * distance[:, None]
     xyz[:, 2] += config.sensor_height
     points = np.empty((len(ray), 4), dtype=np.float32)
     points[:, :3] = xyz
     points[:, 3] = _intensity(hits, ray, boxes, intensity, plate, rng)
+    if own is not None:
+        on_ego = own[ray]
+        points[on_ego, 3] = rng.uniform(0.05, 0.4, int(on_ego.sum()))
 
     in_range = np.hypot(world.poses[k, :, 0] - ex, world.poses[k, :, 1] - ey) <= config.max_range
     ids = np.flatnonzero(in_range)

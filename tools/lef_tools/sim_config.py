@@ -2,9 +2,64 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Clutter:
+    """What a real street has that a LiDAR sees as upright and pedestrian-sized: unlabelled hard negatives.
+
+    Each density is a mean count per 100 m of each kerb (sim_world._clutter draws a Poisson number of them
+    at uniform places); a row (bollards, a fence, a hedge, a terrace, a bicycle rack) counts as one. All
+    zero, the default, draws nothing: the world and every later random draw stay those without clutter.
+    """
+
+    poles_per_100m: float = 0.0  # bare poles 0.06-0.4 m across, 1-9 m tall, on the kerb strip
+    sign_posts_per_100m: float = 0.0  # thin posts 2-3.2 m with one or two plates at the top
+    bollard_rows_per_100m: float = 0.0  # rows of 2-8 bollards 0.12-0.3 m across, 0.6-1.2 m tall
+    hydrants_per_100m: float = 0.0  # 0.5-0.8 m bodies with side nozzles
+    bins_per_100m: float = 0.0  # litter and wheelie bins 0.8-1.25 m tall, alone or in pairs
+    trees_per_100m: float = 0.0  # trunks 0.15-0.5 m across under canopies that start at 1.5-3.5 m
+    hedges_per_100m: float = 0.0  # 2-15 m of leaves 0.6-1.8 m tall at the back of the sidewalk, scattering
+    bushes_per_100m: float = 0.0  # clumps of 2-6 leaf boxes 0.3-1.2 m across
+    fences_per_100m: float = 0.0  # 4-20 m of posts and rails, with whole sections missing
+    bicycle_racks_per_100m: float = 0.0  # 1-6 parked bicycles side by side, no rider (not cyclists)
+    motorcycles_per_100m: float = 0.0  # parked motorcycles and scooters 1.7-2.3 m long
+    terraces_per_100m: float = 0.0  # café tables and chairs, sometimes a parasol, before a building
+    ego_return_share: float = 0.0  # share of the rays that meet the ego's body (and mirrors) that return
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if getattr(self, f.name) < 0:
+                raise ValueError(f"{f.name} must not be negative, got {getattr(self, f.name)}")
+        if self.ego_return_share > 1:
+            raise ValueError(f"ego_return_share must lie in [0, 1], got {self.ego_return_share}")
+
+    @property
+    def any(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in fields(self))
+
+
+# The named worlds: "validation" is the world every figure of the project is measured in (no clutter);
+# "clutter" adds the street's hard negatives at densities read off the shared real frames' pictures
+# (docs/architecture.md, "The clutter world"). `lef train --world` draws its training sequences in one, `lef eval
+# --world` and `lef simulate --world` score and write in one.
+WORLDS: dict[str, Clutter] = {
+    "validation": Clutter(),
+    "clutter": Clutter(poles_per_100m=5.0, sign_posts_per_100m=4.0, bollard_rows_per_100m=1.5,
+                       hydrants_per_100m=1.0, bins_per_100m=2.5, trees_per_100m=4.0, hedges_per_100m=2.0,
+                       bushes_per_100m=3.0, fences_per_100m=1.5, bicycle_racks_per_100m=2.0,
+                       motorcycles_per_100m=1.0, terraces_per_100m=0.8, ego_return_share=0.5),
+}
+
+
+def world_clutter(name: str) -> Clutter:
+    """The clutter of a named world; ValueError naming the known ones."""
+    if name not in WORLDS:
+        raise ValueError(f"unknown world {name!r}; one of {sorted(WORLDS)}")
+    return WORLDS[name]
 
 
 @dataclass(frozen=True)
@@ -37,6 +92,7 @@ class SimConfig:
     crossing_pedestrians: float = 2.0  # pedestrians walking across the road at each intersection
     building_fill: float = 0.7  # share of the road side lined with buildings (the rest: walls, bushes)
     poles_per_100m: float = 7.0  # poles, lamps and trees per 100 m of each kerb
+    clutter: Clutter = field(default_factory=Clutter)  # the street's hard negatives (WORLDS)
 
     def __post_init__(self) -> None:
         if not 0 <= self.max_tilt_deg <= 10:

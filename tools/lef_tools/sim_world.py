@@ -35,7 +35,9 @@ class World:
     labels (N,) int32; extents (N, 3) length, width, height (the box's z centre is height / 2).
     part_owner (P,) int64 mover of each part; part_box (P, 7) the part in its mover's frame
     [x, y, z_centre, l, w, h, 0]; part_intensity (P,); part_plate (P,) bool: a body with number plates
-    on its front and rear faces. static_box (S, 7) world boxes; static_intensity (S,).
+    on its front and rear faces. static_box (S, 7) world boxes; static_intensity (S,); static_scatter (S,)
+    the mean depth (m) a ray goes into a static box before it returns, exponentially drawn (leaves: a hedge
+    returns from inside it, not from its face); 0, a hard surface, everywhere but the clutter's leaves.
     """
 
     ego_poses: np.ndarray
@@ -50,6 +52,7 @@ class World:
     part_plate: np.ndarray
     static_box: np.ndarray
     static_intensity: np.ndarray
+    static_scatter: np.ndarray
 
 
 class _Lane:
@@ -91,13 +94,18 @@ class _Mover:
     bounce: bool = False  # walks back and forth along its lane
 
 
-def ego_body(sensor_height: float) -> np.ndarray:
+def ego_body(sensor_height: float, mirrors: bool = False) -> np.ndarray:
     """(2, 7) boxes of the ego's body in its vehicle frame: bonnet-to-boot 1 m high and a cabin up to 1.5 m,
-    scaled down to stay below a sensor mounted lower than 1.9 m."""
+    scaled down to stay below a sensor mounted lower than 1.9 m; with `mirrors`, (4, 7): a wing mirror
+    beside each front corner of the cabin."""
     cx, cy, length, width = EGO_BOX
     k = min(1.0, 0.8 * sensor_height / 1.5)
-    return np.array([[cx, cy, 0.5 * k, length, width, 1.0 * k, 0.0],
-                     [cx - 0.4, cy, 1.25 * k, 2.2, width - 0.2, 0.5 * k, 0.0]])
+    body = [[cx, cy, 0.5 * k, length, width, 1.0 * k, 0.0],
+            [cx - 0.4, cy, 1.25 * k, 2.2, width - 0.2, 0.5 * k, 0.0]]
+    if mirrors:
+        body += [[cx + 0.6, cy + side * (width / 2 + 0.1), 1.05 * k, 0.12, 0.2, 0.15 * k, 0.0]
+                 for side in (-1, 1)]
+    return np.array(body)
 
 
 # ---------------------------------------------------------------- shapes
@@ -367,8 +375,16 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
 
     clear = [(_offset(road, (kerbs[0] + kerbs[1]) / 2).xy, (kerbs[1] - kerbs[0]) / 2 + 0.2)]
     clear += [(line, cross_half) for line in cross_lines]
-    static_box, static_intensity, group, overhead = _scenery(
-        rng, road, kerbs, walk, lambda s, half: near_crossing(s, cross_half + 3 + half), config)
+    def at_crossing(s: float, half: float) -> bool:
+        return near_crossing(s, cross_half + 3 + half)
+
+    static_box, static_intensity, group, overhead = _scenery(rng, road, kerbs, walk, at_crossing, config)
+    scatter = np.zeros(len(static_box))
+    if config.clutter.any:  # drawn last, so a world without clutter keeps every draw it had
+        extra = _clutter(rng, road, kerbs, walk, at_crossing, config)
+        extra[2][:] += group.max(initial=0) + 1
+        static_box, static_intensity, group, overhead, scatter = (np.concatenate(pair) for pair in zip(
+            (static_box, static_intensity, group, overhead, scatter), extra, strict=True))
     touching = np.zeros(group.max(initial=-1) + 1, dtype=bool)
     touching[group[_touches(static_box, clear) & ~overhead]] = True
     stay = ~touching[group]
@@ -379,7 +395,7 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
         part_owner=np.concatenate([np.full(len(m.parts), i) for i, m in enumerate(kept)]).astype(np.int64),
         part_box=np.concatenate([parts[:, :6], np.zeros((len(parts), 1))], axis=1),
         part_intensity=parts[:, 6], part_plate=parts[:, 7] > 0,
-        static_box=static_box[stay], static_intensity=static_intensity[stay],
+        static_box=static_box[stay], static_intensity=static_intensity[stay], static_scatter=scatter[stay],
     )
 
 
@@ -559,3 +575,186 @@ def _scenery(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
             s += rng.exponential(100 / config.poles_per_100m)
     return (np.array(boxes).reshape(-1, 7), np.array(values), np.array(groups, dtype=np.int64),
             np.array(overhead, dtype=bool))
+
+
+# ---------------------------------------------------------------- clutter (SimConfig.clutter)
+# A thing is a list of parts (dx, dy, z0, l, w, h, value[, scatter]) in its own frame, x along the road.
+
+LEAF_SCATTER = 0.3  # metres: the mean depth a ray goes into a hedge, a bush or a canopy before it returns
+
+
+def _pole(rng: np.random.Generator) -> list[tuple]:
+    width = rng.uniform(0.06, 0.4)
+    height = float(np.exp(rng.uniform(np.log(1.0), np.log(9.0))))
+    return [(0, 0, 0, width, width, height, rng.uniform(0.25, 0.6))]
+
+
+def _sign_post(rng: np.random.Generator) -> list[tuple]:
+    post, height = rng.uniform(0.05, 0.1), rng.uniform(2.0, 3.2)
+    parts = [(0, 0, 0, post, post, height, rng.uniform(0.3, 0.5))]
+    top = height
+    for _ in range(int(rng.integers(1, 3))):  # plates facing the traffic, the backs dull
+        w, h = rng.uniform(0.3, 0.9), rng.uniform(0.3, 0.9)
+        shine = rng.uniform(0.85, 0.98) if rng.random() < 0.6 else rng.uniform(0.3, 0.5)
+        parts.append((0.05, 0, max(top - h, 1.2), 0.03, w, h, shine))
+        top -= h + 0.05
+    return parts
+
+
+def _bollards(rng: np.random.Generator) -> list[tuple]:
+    n, gap = int(rng.integers(2, 9)), rng.uniform(1.2, 2.0)
+    width, height, value = rng.uniform(0.12, 0.3), rng.uniform(0.6, 1.2), rng.uniform(0.3, 0.8)
+    return [((i - (n - 1) / 2) * gap, 0, 0, width, width, height, value) for i in range(n)]
+
+
+def _hydrant(rng: np.random.Generator) -> list[tuple]:
+    body, height, value = rng.uniform(0.25, 0.35), rng.uniform(0.5, 0.8), rng.uniform(0.4, 0.8)
+    return [(0, 0, 0, body, body, height, value), (0, 0, 0.35 * height, 0.15, body + 0.2, 0.12, value),
+            (0, 0, height, 0.6 * body, 0.6 * body, 0.08, value)]
+
+
+def _bins(rng: np.random.Generator) -> list[tuple]:
+    size, height = rng.uniform(0.45, 0.8, 2), rng.uniform(0.8, 1.25)
+    count = 1 if rng.random() < 0.6 else 2
+    return [((i - (count - 1) / 2) * (size[0] + 0.1), 0, 0, size[0], size[1], height, rng.uniform(0.15, 0.5))
+            for i in range(count)]
+
+
+def _tree(rng: np.random.Generator) -> list[tuple]:
+    trunk, height = rng.uniform(0.15, 0.5), rng.uniform(1.5, 3.5)
+    parts = [(0, 0, 0, trunk, trunk, height + 0.5, rng.uniform(0.15, 0.3))]
+    for _ in range(int(rng.integers(4, 11))):  # the canopy: leaf boxes around and above the trunk's top
+        leaves = rng.uniform(0.5, 1.8, 3)
+        parts.append((rng.uniform(-1.8, 1.8), rng.uniform(-1.8, 1.8), height + rng.uniform(0, 3.0), *leaves,
+                      rng.uniform(0.1, 0.3), LEAF_SCATTER))
+    return parts
+
+
+def _hedge(rng: np.random.Generator) -> list[tuple]:
+    """Segments 0.4-0.8 m long with jittered heights, depths and a tenth missing: leaves scatter."""
+    length, depth, height = rng.uniform(2.0, 15.0), rng.uniform(0.5, 1.2), rng.uniform(0.6, 1.8)
+    parts, x = [], -length / 2
+    while x < length / 2:
+        seg = rng.uniform(0.4, 0.8)
+        if rng.random() > 0.1:
+            parts.append((x + seg / 2, rng.uniform(-0.15, 0.15), 0, seg, depth * rng.uniform(0.7, 1.0),
+                          max(0.3, height + rng.uniform(-0.25, 0.25)), rng.uniform(0.08, 0.3), LEAF_SCATTER))
+        x += seg
+    return parts
+
+
+def _bush(rng: np.random.Generator) -> list[tuple]:
+    return [(rng.uniform(-0.6, 0.6), rng.uniform(-0.4, 0.4), 0, *rng.uniform(0.3, 1.2, 2),
+             rng.uniform(0.4, 1.6), rng.uniform(0.08, 0.3), LEAF_SCATTER)
+            for _ in range(int(rng.integers(2, 7)))]
+
+
+def _fence(rng: np.random.Generator) -> list[tuple]:
+    """Posts every 1.5-3 m with 1-3 rails between them; a fifth of the sections (rails and posts) missing."""
+    length, spacing, height = rng.uniform(4.0, 20.0), rng.uniform(1.5, 3.0), rng.uniform(1.0, 1.8)
+    post, value, rails = rng.uniform(0.06, 0.12), rng.uniform(0.2, 0.6), int(rng.integers(1, 4))
+    n = max(2, int(length / spacing) + 1)
+    parts = []
+    for i in range(n - 1):
+        if rng.random() < 0.2:
+            continue
+        x0 = (i - (n - 1) / 2) * spacing
+        parts.append((x0, 0, 0, post, post, height, value))
+        for r in range(rails):
+            rail = height * (r + 1) / (rails + 1)
+            parts.append((x0 + spacing / 2, 0, rail, spacing - post, 0.04, 0.05, value))
+    return parts
+
+
+def _bicycle_rack(rng: np.random.Generator) -> list[tuple]:
+    """1-6 bicycles side by side, across the thing's axis: two wheels, a frame and a handlebar each."""
+    count, gap = int(rng.integers(1, 7)), rng.uniform(0.5, 0.8)
+    parts = []
+    for i in range(count):
+        x, length, wheel = (i - (count - 1) / 2) * gap, rng.uniform(1.6, 1.85), rng.uniform(0.6, 0.7)
+        value = rng.uniform(0.3, 0.8)
+        for end in (-1, 1):
+            parts.append((x, end * (length - wheel) / 2, 0, 0.05, wheel, wheel, value))
+        parts.append((x, 0, 0.45, 0.06, 0.5 * length, 0.35, value))
+        parts.append((x, 0.35 * length, 0.95, rng.uniform(0.45, 0.6), 0.05, 0.05, value))
+    return parts
+
+
+def _motorcycle(rng: np.random.Generator) -> list[tuple]:
+    length, width, value = rng.uniform(1.7, 2.3), rng.uniform(0.6, 0.85), rng.uniform(0.3, 0.85)
+    wheel = rng.uniform(0.5, 0.65)
+    return [(end * (length - wheel) / 2, 0, 0, wheel, 0.15, wheel, value) for end in (-1, 1)] + [
+        (0, 0, 0.3, 0.65 * length, 0.5 * width, rng.uniform(0.45, 0.65), value),
+        (0.35 * length, 0, rng.uniform(0.95, 1.15), 0.1, width, 0.1, value)]
+
+
+def _terrace(rng: np.random.Generator) -> list[tuple]:
+    """2-6 café tables in a row along the building, 2-4 chairs each, a parasol over some."""
+    count, gap = int(rng.integers(2, 7)), rng.uniform(1.3, 1.9)
+    parts = []
+    for i in range(count):
+        x, top, value = (i - (count - 1) / 2) * gap, rng.uniform(0.6, 0.8), rng.uniform(0.2, 0.6)
+        parts += [(x, 0, 0, 0.08, 0.08, 0.72, value), (x, 0, 0.72, top, top, 0.04, value)]
+        for k in range(int(rng.integers(2, 5))):
+            angle = k * np.pi / 2 + rng.uniform(-0.3, 0.3)
+            cx, cy = x + 0.6 * np.cos(angle), 0.6 * np.sin(angle)
+            parts += [(cx, cy, 0, 0.42, 0.42, 0.04, value), (cx, cy, 0.41, 0.42, 0.42, 0.04, value),
+                      (cx + 0.2 * np.cos(angle), cy + 0.2 * np.sin(angle), 0.45, 0.04, 0.42, 0.45, value)]
+        if rng.random() < 0.4:
+            parts += [(x, 0, 0.76, 0.05, 0.05, 1.5, 0.5), (x, 0, 2.2, 2.0, 2.0, 0.25, rng.uniform(0.2, 0.6))]
+    return parts
+
+
+# kind: (density field of Clutter, shape, where it stands: the "kerb" strip or the "back" of the sidewalk)
+_CLUTTER_KINDS = (
+    ("poles_per_100m", _pole, "kerb"), ("sign_posts_per_100m", _sign_post, "kerb"),
+    ("bollard_rows_per_100m", _bollards, "kerb"), ("hydrants_per_100m", _hydrant, "kerb"),
+    ("bins_per_100m", _bins, "kerb"), ("trees_per_100m", _tree, "kerb"), ("hedges_per_100m", _hedge, "back"),
+    ("bushes_per_100m", _bush, "back"), ("fences_per_100m", _fence, "back"),
+    ("bicycle_racks_per_100m", _bicycle_rack, "kerb"), ("motorcycles_per_100m", _motorcycle, "kerb"),
+    ("terraces_per_100m", _terrace, "back"),
+)
+
+
+def _clutter(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, float], walk: float,
+             at_crossing, config: SimConfig) -> tuple[np.ndarray, ...]:
+    """The street's hard negatives of `config.clutter` along both sides, as `_scenery` returns its things:
+    (S, 7) world boxes, (S,) intensity, (S,) group (one a thing) and (S,) overhead (all False), then (S,)
+    the scatter depth of each box (World.static_scatter).
+
+    "kerb" things stand on the sidewalk's kerb strip, "back" things along the back of the sidewalk; a thing
+    that reaches the road (or a crossing) is dropped whole by the caller, like any scenery."""
+    boxes: list[list[float]] = []
+    values: list[float] = []
+    groups: list[int] = []
+    scatter: list[float] = []
+    group = 0
+    s_lo, s_hi = float(road[0, 0]), float(road[-1, 0])
+    for name, shape, where in _CLUTTER_KINDS:
+        density = getattr(config.clutter, name)
+        if density <= 0:
+            continue
+        for side, kerb in ((-1, kerbs[0]), (1, kerbs[1])):
+            count = rng.poisson(density * (s_hi - s_lo) / 100)
+            for s in rng.uniform(s_lo, s_hi, count):
+                parts = np.array([(*part, 0.0)[:8] for part in shape(rng)], dtype=np.float64).reshape(-1, 8)
+                if not len(parts):  # a fence whose every section is missing
+                    continue
+                half = float(np.max(np.abs(parts[:, 1]) + parts[:, 4] / 2))  # reach across the road
+                if at_crossing(float(s), float(np.max(np.abs(parts[:, 0]) + parts[:, 3] / 2))):
+                    continue
+                if where == "kerb":
+                    d = kerb + side * (0.4 + half + rng.uniform(0.0, 0.5))
+                else:
+                    d = kerb + side * max(0.4 + half, walk - half - rng.uniform(0.0, 0.4))
+                group += 1
+                centre, heading = _road_point(road, float(s), d)
+                c, sn = np.cos(heading), np.sin(heading)
+                for dx, dy, z0, length, width, height, value, depth in parts:
+                    boxes.append([centre[0] + c * dx - sn * dy, centre[1] + sn * dx + c * dy, z0 + height / 2,
+                                  length, width, height, heading])
+                    values.append(float(np.clip(value + rng.normal(0, 0.02), 0.02, 1.0)))
+                    groups.append(group)
+                    scatter.append(depth)
+    return (np.array(boxes).reshape(-1, 7), np.array(values), np.array(groups, dtype=np.int64),
+            np.zeros(len(boxes), dtype=bool), np.array(scatter))
