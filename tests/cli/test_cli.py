@@ -233,7 +233,8 @@ def test_eval_scores_in_the_named_world(small_onnx, capsys):
     argv = ["eval", "--seeds", "3", "--frames", "1", "--model", str(small_onnx)]
     _, plain = run_json(capsys, argv)
     code, clutter = run_json(capsys, [*argv, "--world", "clutter"])
-    assert code == 0 and plain["settings"]["world"] == "validation" and clutter["settings"]["world"] == "clutter"
+    assert code == 0
+    assert plain["settings"]["world"] == "validation" and clutter["settings"]["world"] == "clutter"
     count = [{c: r["results"]["classes"][c]["LEVEL_2"]["num_gt"] for c in r["results"]["classes"]}
              for r in (plain, clutter)]
     assert count[0] == count[1]

@@ -53,8 +53,8 @@ def test_a_bad_argument_is_one_line_naming_it_with_the_usage_exit_code(command, 
     err = capsys.readouterr().err
     assert "Traceback" not in err
     last = err.strip().splitlines()[-1]
-    assert last.startswith(f"lef {command}: error: argument ") and argument in last and "expected" in last \
-        or "does not exist" in last, last
+    assert last.startswith(f"lef {command}: error: argument ") and argument in last, last
+    assert "expected" in last or "does not exist" in last, last
 
 
 def test_bad_values_that_only_the_run_can_judge_are_one_line_errors_too(tmp_path, capsys):

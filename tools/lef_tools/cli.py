@@ -147,7 +147,7 @@ def _add_train(p: argparse.ArgumentParser) -> None:
 
 
 def _add_world(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--world", default="validation", choices=sorted(WORLDS),
+    p.add_argument("--world", default="validation", type=_world, metavar="|".join(sorted(WORLDS)),
                    help=f"{what}: validation (default; every figure of the project is measured in it) or "
                    "clutter (adds poles, sign posts, bollards, hydrants, bins, trees, hedges, bushes, "
                    "fences, parked bicycles and motorcycles, café terraces and the ego's own returns: hard "
@@ -196,6 +196,13 @@ def _odd_kernel(text: str) -> int:
     if k < 0 or (k and k % 2 == 0):
         raise argparse.ArgumentTypeError(f"expected 0 or an odd kernel size such as 5, got {text!r}")
     return k
+
+
+def _world(text: str) -> str:
+    """An argparse type: a named world of sim_config.WORLDS."""
+    if text not in WORLDS:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(sorted(WORLDS))}, got {text!r}")
+    return text
 
 
 def _sensor_names(text: str) -> tuple[str, ...]:

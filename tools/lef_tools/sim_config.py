@@ -43,9 +43,9 @@ class Clutter:
 
 
 # The named worlds: "validation" is the world every figure of the project is measured in (no clutter);
-# "clutter" adds the street's hard negatives at densities read off the shared real frames' pictures
-# (docs/architecture.md, "The clutter world"). `lef train --world` draws its training sequences in one, `lef eval
-# --world` and `lef simulate --world` score and write in one.
+# "clutter" adds the street's hard negatives at the densities of a busy city street, chosen by eye, not
+# fitted to any count (docs/architecture.md, "The clutter world"). `lef train --world` draws its training
+# sequences in one, `lef eval --world` and `lef simulate --world` score and write in one.
 WORLDS: dict[str, Clutter] = {
     "validation": Clutter(),
     "clutter": Clutter(poles_per_100m=5.0, sign_posts_per_100m=4.0, bollard_rows_per_100m=1.5,
