@@ -37,6 +37,8 @@ def pillars(fixture) -> list[dict[str, np.ndarray]]:
 def _compare(got: dict, want: dict, tolerances: dict, where: str) -> None:
     for name, diff in output_differences(got, want).items():
         assert diff <= tolerances[name], f"{where} {name}: {diff:.3g} > {tolerances[name]}"
+    overflow = [int(out[c.DIFFUSION_OVERFLOW][0]) for out in (got, want)]  # cells the capacity cut
+    assert overflow[0] == overflow[1], f"{where} diffusion overflow: {overflow[0]} against {overflow[1]}"
 
 
 def test_fixture_files_match_the_manifest_hashes(pillars):

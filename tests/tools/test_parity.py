@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from lef_runtime import contract as c
-from lef_tools.parity import box_differences
+from lef_tools.parity import box_differences, history_differences
 
 
 def _outputs(boxes: list[list[float]], scores: list[float], full: bool = False) -> dict[str, np.ndarray]:
@@ -43,3 +43,24 @@ def test_a_local_maximum_tie_and_a_full_top_m_cut_are_not_counted():
     assert box_differences(got, want)["unmatched_box_score"] == np.float32(0.2)
     got[c.SCORES][1], got[c.BOXES][1, 0] = 0.3, 12.0  # a tie, but 2 m apart: not neighbours
     assert box_differences(got, want)["unmatched_box_score"] == np.float32(0.3)
+
+
+def _history(cells: list[tuple[int, int]], features: list[float], pad: int = 2) -> dict[str, np.ndarray]:
+    """A next-history state of these cells (one feature value each, width 3), then `pad` invalid rows
+    holding junk that must not count."""
+    n = len(cells)
+    return {c.NEXT_HISTORY_COORDS: np.array([*cells, *[(7, 7)] * pad], np.int32).reshape(n + pad, 2),
+            c.NEXT_HISTORY_FEATURES: np.repeat(np.array([*features, *[99.0] * pad], np.float32)[:, None], 3, 1),
+            c.NEXT_HISTORY_VALID: np.arange(n + pad) < n}
+
+
+def test_history_tokens_are_matched_by_cell_not_by_row():
+    """The same cells in another order differ by nothing; a changed feature counts on its own cell; a cell
+    kept by one side only is counted, not compared; padding rows never count."""
+    want = _history([(1, 2), (3, 4), (5, 6)], [0.1, 0.2, 0.3])
+    assert history_differences(_history([(5, 6), (1, 2), (3, 4)], [0.3, 0.1, 0.2]), want) == {
+        "history_features": 0.0, "history_cells_differing": 0.0}
+    got = _history([(3, 4), (1, 2), (8, 9)], [0.2, 0.6, 0.4], pad=0)
+    diff = history_differences(got, want)
+    assert abs(diff["history_features"] - 0.5) < 1e-6  # cell (1, 2): 0.6 against 0.1
+    assert diff["history_cells_differing"] == 2.0  # (5, 6) only in want, (8, 9) only in got
