@@ -280,10 +280,13 @@ def frame_loss(model_cfg: ModelConfig, out: dict, boxes: torch.Tensor, labels: t
 def initialise_from(model: LEF, path: str | Path) -> list[str]:
     """Copy into `model` the weights of the checkpoint at `path` that it shares by name; returns the names
     of the model's weights left as initialised. A checkpoint whose shared weights differ in shape (another
-    width) or that shares none is refused."""
+    width) or that shares none is refused. Another diffusion kernel is not another width: the offsets
+    the two kernels share (the centre k x k of the larger) are copied, the rest keep their initial values."""
     source_model = load_checkpoint(path)[0]
     source, own = source_model.state_dict(), model.state_dict()
     taken = {k: v for k, v in source.items() if k in own}
+    if "diffusion.offset" in taken and taken["diffusion.offset"].shape != own["diffusion.offset"].shape:
+        taken["diffusion.offset"] = _shared_offsets(taken["diffusion.offset"], own["diffusion.offset"])
     ratio = source_model.cfg.head_stride / model.cfg.head_stride
     if ratio != 1.0:  # the box offsets dx, dy are in cells of the head's grid
         for name in ("heads.regression.3.weight", "heads.regression.3.bias"):
@@ -296,6 +299,16 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
         raise InputError("init", f"a checkpoint of the same widths as the model ({path})", got)
     model.load_state_dict(taken, strict=False)
     return sorted(set(own) - set(taken))
+
+
+def _shared_offsets(source: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+    """`own` (k^2, d) offset embeddings, the centre of the smaller kernel taken from `source` (k0^2, d)."""
+    k0, k = math.isqrt(source.shape[0]), math.isqrt(own.shape[0])
+    src, out = source.reshape(k0, k0, -1), own.clone().reshape(k, k, -1)
+    n = min(k0, k)
+    a, b = (k0 - n) // 2, (k - n) // 2
+    out[b:b + n, b:b + n] = src[a:a + n, a:a + n]
+    return out.reshape(k * k, -1)
 
 
 def _as_dict(cfg: TrainConfig) -> dict:

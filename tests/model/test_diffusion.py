@@ -7,11 +7,13 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+from lef_model.checkpoint import save_checkpoint
 from lef_model.config import ModelConfig
 from lef_model.diffusion import Diffusion
 from lef_model.heads import top_boxes
 from lef_model.model import LEF
 from lef_model.sparse import cell_ids, index_map
+from lef_model.train import initialise_from
 from lef_runtime import contract as c
 from model_fixtures import frame_inputs, random_points, small_config
 
@@ -176,3 +178,22 @@ def test_the_top_m_boxes_are_cut_by_the_rescored_score():
     cell = g.voxel_size
     assert centres == {(round(g.x_min + 2.5 * cell, 2), round(g.y_min + 2.5 * cell, 2)),
                        (round(g.x_min + 10.5 * cell, 2), round(g.y_min + 2.5 * cell, 2))}
+
+
+def test_a_smaller_kernel_warm_starts_from_the_centre_offsets_of_a_larger_one(tmp_path):
+    """`initialise_from` across diffusion kernels: the k x k centre of the 9 x 9 offsets, row for row; a
+    larger kernel keeps its own ring around the copied centre."""
+    torch.manual_seed(3)
+    nine = LEF(small_config(diffusion_kernel=9))
+    save_checkpoint(tmp_path / "nine.pt", nine)
+    five = LEF(small_config(diffusion_kernel=5))
+    assert "diffusion.offset" not in initialise_from(five, tmp_path / "nine.pt")
+    source = nine.diffusion.offset.detach().reshape(9, 9, -1)
+    torch.testing.assert_close(five.diffusion.offset.detach().reshape(5, 5, -1), source[2:7, 2:7])
+    save_checkpoint(tmp_path / "five.pt", five)
+    eleven = LEF(small_config(diffusion_kernel=11))
+    ring = eleven.diffusion.offset.detach().clone().reshape(11, 11, -1)
+    initialise_from(eleven, tmp_path / "five.pt")
+    got = eleven.diffusion.offset.detach().reshape(11, 11, -1)
+    torch.testing.assert_close(got[3:8, 3:8], source[2:7, 2:7])
+    torch.testing.assert_close(got[0], ring[0])

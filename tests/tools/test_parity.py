@@ -50,7 +50,8 @@ def _history(cells: list[tuple[int, int]], features: list[float], pad: int = 2) 
     holding junk that must not count."""
     n = len(cells)
     return {c.NEXT_HISTORY_COORDS: np.array([*cells, *[(7, 7)] * pad], np.int32).reshape(n + pad, 2),
-            c.NEXT_HISTORY_FEATURES: np.repeat(np.array([*features, *[99.0] * pad], np.float32)[:, None], 3, 1),
+            c.NEXT_HISTORY_FEATURES: np.repeat(np.array([*features, *[99.0] * pad], np.float32)[:, None], 3,
+                                               axis=1),
             c.NEXT_HISTORY_VALID: np.arange(n + pad) < n}
 
 
