@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
+
+# Hypothesis keeps a cache (its example database and a constants cache) under .hypothesis/ of the working
+# directory: a test run should leave the checkout as it found it, so it goes to the system's temp folder.
+os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", os.path.join(tempfile.gettempdir(), "lef-hypothesis"))
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).resolve().parent / "fixtures"

@@ -178,11 +178,17 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
     for run in plan["runs"]:
         entry = results["runs"].setdefault(run["name"], {"seeds": {}})
         for seed in run.get("seeds", [0]):
-            began = time.monotonic()
-            ckpt = train_run(plan, run, seed, out, on_step)
+            began, steps = time.monotonic(), []
+
+            def counted(step: int, last: int, losses: dict, steps: list = steps) -> None:
+                steps.append(step)
+                if on_step is not None:
+                    on_step(step, last, losses)
+
+            ckpt = train_run(plan, run, seed, out, counted)
             trained_s = time.monotonic() - began
             lenient = ev.get("lenient_iou")
-            scores = {"train_seconds_this_call": trained_s,
+            scores = {"train_seconds_this_call": trained_s, "steps_trained_this_call": len(steps),
                       "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
                                                            progress=progress))}
             if run["name"] in needs_history:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import onnx
 import pytest
 from lef_export.seal import seal
@@ -78,10 +77,10 @@ def test_export_refuses_to_write_when_parity_fails(small_model, tmp_path, monkey
 
     monkeypatch.setitem(ox.TOLERANCES, c.BOXES, -1.0)  # nothing can pass
     out = tmp_path / "m.onnx"
-    with pytest.raises(ox.ExportError, match="not writing"):
+    with pytest.raises(ox.ExportError, match="not writing") as failed:
         ox.export_model(small_model, out, parity_count=1)
     assert not out.exists()
-    assert np.isfinite(ox.TOLERANCES[c.SCORES])
+    assert c.BOXES in str(failed.value)  # the message names the output that failed
 
 
 def test_lef_annotate_writes_the_eval_summary_and_the_file_still_loads(small_onnx, tmp_path):

@@ -208,7 +208,7 @@ def test_organised_cloud_with_row_padding_decodes_every_row():
 ROS_STRUCT = {1: "b", 2: "B", 3: "h", 4: "H", 5: "i", 6: "I", 7: "f", 8: "d"}
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, database=None, derandomize=True)
 @given(st.data())
 def test_any_field_layout_decodes_like_a_point_by_point_struct_unpack(data):
     """Any datatypes, field order, gaps, byte order and row padding decode to the values packed by struct."""

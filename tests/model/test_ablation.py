@@ -54,6 +54,7 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
             assert scores["full"]["lenient"]["iou_thresholds"] == {"vehicle": 0.5, "pedestrian": 0.25,
                                                                    "cyclist": 0.25}
             assert scores["full"]["iou_thresholds"]["vehicle"] == 0.7
+            assert scores["steps_trained_this_call"] == TINY_TRAIN["steps"]
     assert (out / "runs" / "lef-seed1" / "last.pt").is_file()
     markdown = (out / "RESULTS.md").read_text()
     rows = [line for line in markdown.splitlines() if line.startswith("| ")]
@@ -71,7 +72,7 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
     with pytest.raises(InputError, match="'train'"):
         rewrite_tables(_plan(tmp_path, train={**TINY_TRAIN, "steps": 3}), out)
     again = run_plan(_plan(tmp_path), out)
-    assert all(s["train_seconds_this_call"] < 5 for r in again["runs"].values() for s in r["seeds"].values())
+    assert all(s["steps_trained_this_call"] == 0 for r in again["runs"].values() for s in r["seeds"].values())
     assert (out / "RESULTS.md").read_text().splitlines()[:5] == markdown.splitlines()[:5]
 
 

@@ -56,8 +56,9 @@ def test_placing_the_long_vehicles_right_only_changes_their_boxes(report):
     for name in ("pedestrian", "cyclist"):
         assert placed[name]["ap_3d"] == pytest.approx(shipped[name]["ap_3d"])
     assert all("ap_3d_long" in per["vehicle"] for per in report["swap"].values())
-    for where in ("on_a_long_vehicle", "on_no_object"):
-        assert report["long_vehicle_boxes"][where]["per_frame"] >= 0
+    boxes = report["long_vehicle_boxes"]  # the shipped model finds seed 0's long vehicles, with confidence
+    assert boxes["on_a_long_vehicle"]["per_frame"] > 0.5 and boxes["on_a_long_vehicle"]["median_score"] > 0.3
+    assert boxes["on_no_object"]["median_score"] < boxes["on_a_long_vehicle"]["median_score"]
 
 
 def test_a_long_vehicle_gets_its_true_box_in_place_of_the_best_scoring_box_on_it():
@@ -86,8 +87,8 @@ def test_the_alpha_sweep_scores_each_alpha_with_and_without_nms_and_alpha_0_is_t
     """alpha 0 ranks by the heatmap alone: the network's boxes as the swap test's net_heat_net_box."""
     rows = report["alpha_sweep"]
     assert [(r["alpha"], r["nms"]) for r in rows] == [(0.0, False), (0.0, True), (1.0, False), (1.0, True)]
-    assert all(0 <= (r["vehicle"]["ap_3d_long"] or 0) <= 1 for r in rows)  # the > 7 m vehicles' AP too
     plain = report["swap"]["net_heat_net_box"]
+    assert rows[0]["vehicle"]["ap_3d_long"] == pytest.approx(plain["vehicle"]["ap_3d_long"])  # > 7 m too
     for name in ("vehicle", "pedestrian"):
         assert rows[0][name]["num_gt"] == plain[name]["num_gt"] > 0
         assert rows[0][name]["ap_3d"] == pytest.approx(plain[name]["ap_3d"])

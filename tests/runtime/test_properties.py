@@ -15,10 +15,11 @@ from lef_runtime.errors import InputError
 from lef_runtime.io.pointcloud2 import ROS_DATATYPES, decode_pointcloud2, encode_pointcloud2
 from lef_runtime.voxelize import voxelize
 
-# database=None: hermetic, nothing is written to .hypothesis/; failures print their example.
-SETTINGS = settings(max_examples=60, deadline=None, database=None,
+# database=None: hermetic, nothing is written to .hypothesis/; derandomize: the same examples every run,
+# so a failure in CI is the failure on every machine; failures print their example.
+SETTINGS = settings(max_examples=60, deadline=None, database=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])
-DETECTOR_SETTINGS = settings(max_examples=25, deadline=None, database=None,
+DETECTOR_SETTINGS = settings(max_examples=25, deadline=None, database=None, derandomize=True,
                              suppress_health_check=[HealthCheck.too_slow,
                                                     HealthCheck.function_scoped_fixture])
 GRIDS = [Grid(x_min=-3.2, x_max=3.2, y_min=-3.2, y_max=3.2, max_pillars=8, max_points_per_pillar=4,
