@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from lef_runtime.errors import ModelLoadError
 
-from .config import ModelConfig
+from .config import SHIP_DEFAULTS, ModelConfig
 from .model import LEF
 
 SHIPPED = Path(__file__).parent / "weights" / "lef.pt"  # the bundled LEF model's weights
@@ -61,13 +61,14 @@ def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None 
     replace the voxel diffusion's seed count and new-cell capacity (graph constants without weights,
     which trade accuracy for speed); max_pillars (the pillar capacity P, an input shape of the graph) and
     coarse_capacity (the backbone's token capacity at strides 2, 4, 8) are capacities without weights
-    too. None keeps the checkpoint's value."""
+    too. None: the value of config.SHIP_DEFAULTS where it has one (what ships), else the checkpoint's."""
     _, ckpt = load_checkpoint(path)
     shipped = {key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt}
     changes = {"iou_alpha": None if iou_alpha is None else tuple(iou_alpha),
                "refine": None if refine is None else bool(refine),
                "diffusion_seeds": diffusion_seeds, "diffusion_capacity": diffusion_capacity,
                "coarse_capacity": None if coarse_capacity is None else tuple(coarse_capacity)}
+    changes = {k: SHIP_DEFAULTS.get(k) if v is None else v for k, v in changes.items()}
     config = {**shipped["model_config"], **{k: v for k, v in changes.items() if v is not None}}
     if max_pillars is not None:
         config["grid"] = {**config["grid"], "max_pillars": int(max_pillars)}

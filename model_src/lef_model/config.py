@@ -136,6 +136,12 @@ class ModelConfig:
         return cls(**values)
 
 
+# The graph constants without weights that ship, chosen after training (docs/performance.md): `lef ship`
+# writes them into the shipped checkpoint's config unless told otherwise. Training keeps the ModelConfig
+# defaults (on its 51.2 m crops, 1,024 seeds and 4,096 new cells do not overflow).
+SHIP_DEFAULTS = {"diffusion_seeds": 2048, "diffusion_capacity": 8192, "iou_alpha": (0.25, 0.25, 0.25)}
+
+
 def default_config(**overrides) -> ModelConfig:
     """The shipped CPU model: +-51.2 m at 0.32 m, d = 64, 12k pillars x 16 points, K = 2048, M = 256."""
     return replace(ModelConfig(), **overrides)

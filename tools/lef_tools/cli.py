@@ -294,15 +294,15 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
     _add_output(p, "the weights file to write: the checkpoint without its optimiser state", required=True)
     p.add_argument("--alphas", type=_alphas, default=None,
                    help="the IoU-aware score's alpha per class, e.g. 0,0,0 (chosen with lef diagnose "
-                   "--alphas; default: the checkpoint's)")
+                   "--alphas; default: lef_model.config.SHIP_DEFAULTS's, what ships)")
     p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                    help="refit the vehicle boxes' heading and centre to their points inside the graph "
                    "(no weights, so it turns on for any model; default: the checkpoint's, off for models "
                    "from before it)")
     p.add_argument("--diffusion-seeds", type=COUNT, default=None,
-                   help="foreground tokens the voxel diffusion grows from (default: the checkpoint's)")
+                   help="foreground tokens the voxel diffusion grows from (default: SHIP_DEFAULTS's)")
     p.add_argument("--diffusion-capacity", type=COUNT, default=None,
-                   help="new cells the voxel diffusion may add a frame (default: the checkpoint's; fewer "
+                   help="new cells the voxel diffusion may add a frame (default: SHIP_DEFAULTS's; fewer "
                    "is faster and may cost accuracy: docs/performance.md)")
     p.add_argument("--max-pillars", type=COUNT, default=None,
                    help="the pillar capacity P, an input shape of the graph (default: the checkpoint's)")
