@@ -16,22 +16,25 @@ LOCAL_CONV_LEVEL = 2  # LocalConv runs on the stride-4 tokens (1.28 m cells: a 5
 class Level:
     """A token set at one stride with its lookup map and its two window partitions (plain values)."""
 
-    def __init__(self, coords: Tensor, valid: Tensor, shape: tuple[int, int], cfg: ModelConfig) -> None:
+    def __init__(self, coords: Tensor, valid: Tensor, shape: tuple[int, int], cfg: ModelConfig,
+                 shifted: bool = True) -> None:
+        """shifted=False: the regular partition alone (a one-layer Block needs no other)."""
         self.coords, self.valid, self.shape = coords, valid, shape
         n = shape[0] * shape[1]
         self.index = index_map(cell_ids(coords, valid, shape[1], n), n)
         self.partitions = [partition(coords, valid, shape, cfg.window, shift, cfg.set_size, cfg.d_model)
-                           for shift in (0, cfg.window // 2)]
+                           for shift in (0, cfg.window // 2)[:1 + shifted]]
 
 
 class Block(nn.Module):
-    """Two window attention layers: the regular partition, then the shifted one."""
+    """Window attention layers: the regular partition, then the shifted one (`layers` 2), or the regular
+    one alone (`layers` 1)."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, layers: int = 2) -> None:
         super().__init__()
         self.layers = nn.ModuleList(WindowAttentionLayer(cfg.d_model, cfg.heads, cfg.ffn_ratio,
                                                          geometry=cfg.attention_geometry)
-                                    for _ in range(2))
+                                    for _ in range(layers))
 
     def forward(self, x: Tensor, level: Level) -> Tensor:
         for layer, part in zip(self.layers, level.partitions, strict=True):

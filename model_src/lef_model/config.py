@@ -13,7 +13,8 @@ ATTENTIONS = ("self", "cross", "mix")
 
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
-          "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1}
+          "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1,
+          "diffusion_layers": 2}
 HEADINGS = ("axis", "sincos")
 
 
@@ -43,6 +44,7 @@ class ModelConfig:
     diffusion_kernel: int = 9
     diffusion_seeds: int = 1024
     diffusion_capacity: int = 4096
+    diffusion_layers: int = 2  # window attention layers over the seeds and new cells: regular + shifted, or 1
     # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
     iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
     # Every window attention layer also tells each token where the keys its heads attend to lie (their
@@ -93,6 +95,8 @@ class ModelConfig:
         if self.diffusion_kernel and min(self.diffusion_seeds, self.diffusion_capacity) < 1:
             raise ValueError(f"diffusion_seeds and diffusion_capacity must be at least 1, got "
                              f"{self.diffusion_seeds} and {self.diffusion_capacity}")
+        if self.diffusion_layers not in (1, 2):
+            raise ValueError(f"diffusion_layers must be 1 or 2, got {self.diffusion_layers}")
         if self.dense_pool not in ("mean", "concat"):
             raise ValueError(f"dense_pool must be mean or concat, got {self.dense_pool!r}")
         if self.head_stride not in (1, 2):

@@ -26,7 +26,7 @@ class Diffusion(nn.Module):
         k = cfg.diffusion_kernel
         self.offset = nn.Parameter(torch.zeros(k * k, cfg.d_model))
         nn.init.normal_(self.offset, std=0.02)
-        self.block = Block(cfg)
+        self.block = Block(cfg, cfg.diffusion_layers)
 
     def cells(self, coords: Tensor, valid: Tensor, index: Tensor, seg_logits: Tensor
               ) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor], Tensor]:
@@ -101,7 +101,8 @@ class Diffusion(nn.Module):
         sub_coords = torch.cat([take(coords, seed), new_coords, new_coords.new_zeros(1, 2)])
         sub_valid = torch.arange(n_seeds + n_new + 1, device=x.device) < n_seeds + n_new
         sub_x = torch.cat([seed_x, new_x, new_x.new_zeros(1, x.shape[1])])
-        out = self.block(sub_x, Level(sub_coords, sub_valid, cfg.stride_shape(0), cfg))
+        level = Level(sub_coords, sub_valid, cfg.stride_shape(0), cfg, shifted=cfg.diffusion_layers > 1)
+        out = self.block(sub_x, level)
         x = x.index_copy(0, seed, out[:n_seeds])
         union_x = torch.cat([x, out[n_seeds:n_seeds + n_new]])
         union_coords = torch.cat([coords, new_coords])

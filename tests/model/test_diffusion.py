@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 from lef_model.checkpoint import save_checkpoint
 from lef_model.config import ModelConfig
@@ -197,3 +198,21 @@ def test_a_smaller_kernel_warm_starts_from_the_centre_offsets_of_a_larger_one(tm
     got = eleven.diffusion.offset.detach().reshape(11, 11, -1)
     torch.testing.assert_close(got[3:8, 3:8], source[2:7, 2:7])
     torch.testing.assert_close(got[0], ring[0])
+
+
+def test_a_one_layer_diffusion_block_refines_with_the_regular_partition_alone():
+    """diffusion_layers 1: the block keeps its first layer (a two-layer checkpoint's `layers.0` fits it);
+    the graph still equals the dense forward; 3 layers are refused."""
+    cfg = small_config(diffusion_layers=1)
+    model = _eager_seeds(cfg)
+    assert len(model.diffusion.block.layers) == 1
+    two = _eager_seeds(small_config()).diffusion.block.state_dict()
+    assert set(model.diffusion.block.state_dict()) < set(two)
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(4), 80))
+    with torch.no_grad():
+        dense, step = model(inputs), model.step(inputs)
+    assert int(dense["diffusion_wanted"]) > 0
+    for name in c.OUTPUT_NAMES:
+        torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="diffusion_layers"):
+        small_config(diffusion_layers=3)
