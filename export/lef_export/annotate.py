@@ -40,3 +40,19 @@ def annotate_with_eval(model: str | Path, eval_json: str | Path, name: str | Non
     key = f"metrics_{name}" if name else "metrics"
     annotate(model, key, metrics_summary(json.loads(Path(eval_json).read_text())))
     return key
+
+
+def set_class_thresholds(path: str | Path, thresholds: dict[str, float], chosen_by: dict) -> None:
+    """Write per-class default score thresholds into the model's metadata (`lef.class_score_thresholds`,
+    which the runtime applies unless told otherwise) and how they were chosen into `lef.training`."""
+    proto = onnx.load(str(path))
+    props = {p.key: p for p in proto.metadata_props}
+    values = json.dumps([float(thresholds[name]) for name in CLASS_NAMES])
+    if "lef.class_score_thresholds" in props:
+        props["lef.class_score_thresholds"].value = values
+    else:
+        proto.metadata_props.add(key="lef.class_score_thresholds", value=values)
+    onnx.checker.check_model(proto, full_check=True)
+    onnx.save(proto, str(path))
+    seal(path)
+    annotate(path, "class_score_thresholds", {"thresholds": thresholds, **chosen_by})

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lef_runtime.errors import LefError
+from lef_runtime.errors import InputError, LefError
 from lef_runtime.postprocess import NMS_IOU
 
 from .progress import bars, to_stderr
@@ -146,12 +146,12 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     _add_world(p, "the world every training sequence is drawn in")
 
 
-def _add_world(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--world", default="validation", type=_world, metavar="|".join(sorted(WORLDS)),
-                   help=f"{what}: validation (default; every figure of the project is measured in it) or "
-                   "clutter (adds poles, sign posts, bollards, hydrants, bins, trees, hedges, bushes, "
-                   "fences, parked bicycles and motorcycles, café terraces and the ego's own returns: hard "
-                   "negatives)")
+def _add_world(p: argparse.ArgumentParser, what: str, default: str = "validation") -> None:
+    p.add_argument("--world", default=default, type=_world, metavar="|".join(sorted(WORLDS)),
+                   help=f"{what} (default {default}): validation, the world every figure of the project is "
+                   "measured in, or clutter, which adds poles, sign posts, bollards, hydrants, bins, trees, "
+                   "hedges, bushes, fences, parked bicycles and motorcycles, café terraces and the ego's own "
+                   "returns: hard negatives")
 
 
 def _counts(n: int, low: int = 1) -> Callable[[str], tuple[int, ...]]:
@@ -607,6 +607,39 @@ def _run_clutter_vs_real(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_thresholds(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", default=None, help="the .onnx file (default: the bundled model)")
+    p.add_argument("--seeds", default="0-3", help="validation seeds (default 0-3)")
+    p.add_argument("--frames", type=COUNT, default=20, help="frames per sequence (default 20)")
+    _add_world(p, "the world the seeds are drawn in", default="clutter")
+    p.add_argument("--threads", type=COUNT, default=2, help="onnxruntime intra-op threads (default 2)")
+    p.add_argument("--write", action="store_true",
+                   help="write the chosen thresholds into the model file's metadata (needs the onnx package)")
+    _add_output(p, "also write the JSON results (with the precision-recall curves) to this file")
+
+
+def _run_thresholds(args: argparse.Namespace) -> int:
+    from .evaluation import parse_seeds, write_json
+    from .thresholds import choose_thresholds
+
+    report = choose_thresholds(args.model, parse_seeds(args.seeds), args.frames, args.world, args.threads,
+                               progress=bars)
+    for name, t in report["thresholds"].items():
+        at = report["at_threshold"][name]
+        print(f"{name:<12} threshold {t:.2f}: precision {at['precision']:.3f}, recall {at['recall']:.3f} "
+              f"({report['curves'][name]['objects']} objects)")
+    if args.output:
+        write_json(args.output, report)
+    if args.write:
+        from lef_export.annotate import set_class_thresholds
+
+        if args.model is None:
+            raise InputError("--model", "a model file to write into (not the bundled one)", "none given")
+        set_class_thresholds(args.model, report["thresholds"], report["settings"])
+        print(f"wrote the thresholds into {args.model}")
+    return 0
+
+
 def _add_diagnose(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default=None,
                    help="the checkpoint to diagnose (default: the shipped lef_model/weights/lef.pt)")
@@ -737,6 +770,8 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
                     _add_sim_vs_real, _run_sim_vs_real),
     "clutter-vs-real": ("the simulator's street clutter beside the phantom boxes on real frames: one picture",
                         _add_clutter_vs_real, _run_clutter_vs_real),
+    "thresholds": ("per-class default score thresholds chosen on validation seeds (best F1), optionally "
+                   "written into the model", _add_thresholds, _run_thresholds),
     "diagnose": ("which stage loses the objects: swap test, centre cells, centre error (train extra)",
                  _add_diagnose, _run_diagnose),
     "bench": ("latency, memory and arithmetic on this machine; against point stacking, PyTorch, fp16/int8",
