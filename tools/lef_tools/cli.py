@@ -104,6 +104,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--diffusion-kernel", type=_odd_kernel, default=None, metavar="K",
                    help="the voxel diffusion's K x K neighbourhood for the stride-1 head (odd K; 0: no "
                    "diffusion; default: ModelConfig's 9)")
+    p.add_argument("--diffusion-layers", type=int, default=None, choices=[1, 2],
+                   help="window attention layers of the diffusion block: 2 (ModelConfig's, regular and "
+                   "shifted) or 1 (the regular partition alone)")
     p.add_argument("--stage-blocks", type=_counts(4, low=0), default=None, metavar="N,N,N,N",
                    help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
                    "with --init, the blocks the checkpoint has start from its weights")
@@ -229,6 +232,8 @@ def _run_train(args: argparse.Namespace) -> int:
         shape["stage_blocks"] = args.stage_blocks
     if args.diffusion_kernel is not None:
         shape["diffusion_kernel"] = args.diffusion_kernel
+    if args.diffusion_layers is not None:
+        shape["diffusion_layers"] = args.diffusion_layers
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
                                            local_conv=args.local_conv, heading=args.heading, **shape),
                       seed=args.seed,
