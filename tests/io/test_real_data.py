@@ -27,11 +27,12 @@ def recording_path(real_data, name: str):
 
 
 @pytest.fixture(scope="module")
-def detector(small_onnx):
-    """A Detector on the small exported model (random weights)."""
+def detector():
+    """A Detector on the bundled model: trained weights fill the history state (a random model's never
+    do, so a check that a reset empties the history would hold whatever the loop did)."""
     from lef_runtime import Detector
 
-    return Detector(small_onnx)
+    return Detector()
 
 
 @pytest.mark.parametrize("name", list(RECORDINGS))
@@ -58,6 +59,7 @@ def test_real_recording_runs_through_the_detector_with_sane_diagnostics(detector
             assert d.reset and d.reset_reason == "reset() called" and d.history_size == 0
         elif has_poses:
             assert not d.reset, d.reset_reason
+            assert d.history_size > 0  # the previous frame's foreground, carried over
         else:
             assert d.reset and d.reset_reason == "no pose: unaligned" and d.history_size == 0
         assert (frame.pose is not None) == has_poses

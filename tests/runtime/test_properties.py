@@ -160,11 +160,15 @@ def test_decode_pointcloud2_reads_x_y_z_intensity_from_any_packed_layout(layout)
 
 
 @pytest.fixture(scope="module")
-def detector(small_onnx):
-    """One Detector on the small exported model, reset by each example."""
+def detector(tmp_path_factory):
+    """One Detector on tests/tiny_model.py's graph, reset by each example: every filled pillar joins its
+    next history state, so the state fills whenever a frame has pillars (a random-weight model's never
+    does, and the reset check below would hold whatever the loop did). These random poses and times
+    reset every frame; the state fed back between frames is tested in test_detector.py."""
     from lef_runtime import Detector
+    from tiny_model import write_model
 
-    return Detector(small_onnx)
+    return Detector(write_model(tmp_path_factory.mktemp("tiny") / "tiny.onnx"))
 
 
 def random_pose(rng: np.random.Generator, step_m: float) -> np.ndarray:
@@ -241,7 +245,7 @@ def test_detector_step_on_random_valid_frames_returns_finite_detections_with_cou
             assert d.reset and d.reset_reason == "reset() called" and d.history_size == 0
         if pose is None and i > 0:
             assert d.reset and d.reset_reason.startswith("no pose")
-        if d.reset:
+        if d.reset:  # the tiny graph's state after a frame with pillars is not empty: a reset must drop it
             assert d.history_size == 0
         assert all(math.isfinite(v) and v >= 0 for v in d.latency_ms.values())
 
