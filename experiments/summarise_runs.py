@@ -1,0 +1,49 @@
+"""One JSON of what each run's `lef eval -o` (eval.json or eval_lef.json) and `lef eval-real -o`
+(eval_real.json or eval_real_lef.json) files say: LEVEL_1 3D AP on the simulated seeds, and on the real
+frames the lenient vehicle BEV AP and the boxes near an object of their class, of another, of none.
+    python experiments/summarise_runs.py OUT.json NAME=FOLDER ...
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+CLASSES = ("vehicle", "pedestrian", "cyclist")
+
+
+def _first(folder: Path, *names: str) -> dict:
+    for name in names:
+        if (folder / name).is_file():
+            return json.loads((folder / name).read_text())
+    raise FileNotFoundError(f"none of {names} in {folder}")
+
+
+def summary(folder: Path) -> dict:
+    sim = _first(folder, "eval.json", "eval_lef.json")
+    real = _first(folder, "eval_real.json", "eval_real_lef.json")
+    classes = sim["results"]["classes"]
+    return {
+        "simulated": {"settings": {k: sim["settings"].get(k) for k in ("seeds", "frames", "world")},
+                      **{c: {"ap_3d_level_1": classes[c]["LEVEL_1"]["ap_3d"],
+                             "objects": classes[c]["LEVEL_1"]["num_gt"]} for c in CLASSES}},
+        "real": {"vehicle_lenient_ap_bev": real["all"]["vehicle"]["lenient_ap_bev_level_2"],
+                 "frames": len(real["phantoms"]["per_frame"]), "boxes": real["phantoms"]["all"]},
+    }
+
+
+def main(out: Path, runs: dict[str, str]) -> None:
+    report = {name: summary(Path(folder)) for name, folder in runs.items()}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1) + "\n")
+    for name, r in report.items():
+        sim, boxes = r["simulated"], r["real"]["boxes"]
+        print(f"{name:<10}" + " ".join(f"{c} {100 * sim[c]['ap_3d_level_1']:.1f}" for c in CLASSES)
+              + f" | real vehicle BEV {100 * r['real']['vehicle_lenient_ap_bev']:.1f} | "
+              + " ".join(f"{c} {b['near_own']}/{b['boxes']} near, {b['phantoms_per_frame']:.2f} "
+                         "phantoms/frame" for c, b in boxes.items()))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]), dict(arg.split("=", 1) for arg in sys.argv[2:]))
