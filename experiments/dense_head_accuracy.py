@@ -14,8 +14,8 @@ from pathlib import Path
 
 from lef_model.backend import checkpoint_backend
 from lef_runtime.detector import Detector
-from lef_tools.evaluation import run_sequence
-from lef_tools.metrics import evaluate
+from lef_sim.evaluation import run_sequence
+from lef_sim.metrics import evaluate
 
 SEEDS, FRAMES = (4, 5), 20
 IOUS = {"strict": (0.7, 0.5, 0.5), "looser": (0.5, 0.3, 0.3), "loose": (0.3, 0.1, 0.1)}

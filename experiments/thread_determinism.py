@@ -14,7 +14,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "golden"))
 from lef_runtime.backend import OnnxBackend, RecordingBackend  # noqa: E402
 from lef_runtime.detector import Detector  # noqa: E402
-from lef_tools.parity import output_differences  # noqa: E402
+from lef_sim.parity import output_differences  # noqa: E402
 from make_golden import MODEL, load_fixture  # noqa: E402
 
 

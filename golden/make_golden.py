@@ -25,7 +25,7 @@ FRAMES = 20
 SIM = {"beams": 24, "azimuth_steps": 900}  # a sparser sensor than the default 64 x 2000
 WEIGHTS = ROOT / "model_src" / "lef_model" / "weights" / "lef.pt"
 MODEL = ROOT / "runtime" / "lef_runtime" / "models" / "lef.onnx"
-# bounds on lef_tools.parity.output_differences per frame, and why (onnxruntime: the export gate's)
+# bounds on lef_sim.parity.output_differences per frame, and why (onnxruntime: the export gate's)
 TOLERANCES = {
     "onnxruntime": {**EXPORT_TOLERANCES,
                     "reason": "fp32 kernels of onnxruntime (fused layer norm, GELU, GEMM) reassociate sums; "
@@ -97,7 +97,7 @@ def main() -> None:
     from lef_runtime.backend import RecordingBackend
     from lef_runtime.detector import Detector
     from lef_runtime.voxelize import voxelize
-    from lef_tools.sim import SimConfig, simulate_sequence
+    from lef_sim.sim import SimConfig, simulate_sequence
 
     torch.set_num_threads(2)
     model, _ = load_checkpoint(WEIGHTS)

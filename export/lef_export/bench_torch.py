@@ -16,7 +16,7 @@ from lef_model.config import variant_config
 from lef_model.model import LEF
 from lef_runtime.detector import Detector
 from lef_runtime.errors import LefError
-from lef_tools.timing import RawFrame, loop_stats
+from lef_sim.timing import RawFrame, loop_stats
 
 from lef_export.onnx_export import export_model
 

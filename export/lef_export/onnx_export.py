@@ -23,16 +23,16 @@ from lef_runtime.backend import session_options
 from lef_runtime.contract import ModelMetadata
 from lef_runtime.geometry import relative_pose
 from lef_runtime.voxelize import graph_inputs, voxelize
-from lef_tools.parity import output_differences
-from lef_tools.sim import simulate_sequence
-from lef_tools.stacking import stack_sweeps
+from lef_sim.parity import output_differences
+from lef_sim.sim import simulate_sequence
+from lef_sim.stacking import stack_sweeps
 from onnxscript import optimizer
 
 from .seal import ExportError, seal
 
 OPSET = 20
 PARITY_SEED = 917_000  # a validation-range seed (training uses >= 1_000_000)
-# Bounds on lef_tools.parity.output_differences(onnxruntime, torch) per frame, and why:
+# Bounds on lef_sim.parity.output_differences(onnxruntime, torch) per frame, and why:
 TOLERANCES = {
     "boxes": 2e-3,  # metres: float32 reassociation in fused kernels, box centres up to ~50 m
     # radians: atan2 of two regressed values; near zero for round objects (pedestrians), where a 1e-6

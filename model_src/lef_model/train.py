@@ -16,7 +16,7 @@ import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
-from lef_tools.sim_config import SENSOR_PRESETS, WORLDS, SimConfig, sensor_preset
+from lef_sim.sim_config import SENSOR_PRESETS, WORLDS, SimConfig, sensor_preset
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -285,8 +285,10 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
     source_model = load_checkpoint(path)[0]
     source, own = source_model.state_dict(), model.state_dict()
     taken = {k: v for k, v in source.items() if k in own}
-    if "diffusion.offset" in taken and taken["diffusion.offset"].shape != own["diffusion.offset"].shape:
-        taken["diffusion.offset"] = _shared_offsets(taken["diffusion.offset"], own["diffusion.offset"])
+    offset = "diffusion.offset"
+    if offset in taken and taken[offset].shape != own[offset].shape \
+            and taken[offset].shape[1] == own[offset].shape[1]:  # another kernel of the same width
+        taken[offset] = _shared_offsets(taken[offset], own[offset])
     ratio = source_model.cfg.head_stride / model.cfg.head_stride
     if ratio != 1.0:  # the box offsets dx, dy are in cells of the head's grid
         for name in ("heads.regression.3.weight", "heads.regression.3.bias"):

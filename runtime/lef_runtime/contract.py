@@ -56,7 +56,7 @@ INPUT_NAMES = (POINTS, NUM_POINTS, PILLAR_COORDS, HISTORY_FEATURES, HISTORY_COOR
 OUTPUT_NAMES = (BOXES, SCORES, LABELS, BOX_VALID, NEXT_HISTORY_FEATURES, NEXT_HISTORY_COORDS,
                 NEXT_HISTORY_VALID, DIFFUSION_OVERFLOW)
 # The state fed back: output name -> input name.
-# The ego vehicle of the training world (lef_tools.sim_world builds it): its footprint in the vehicle frame
+# The ego vehicle of the training world (lef_sim.sim_world builds it): its footprint in the vehicle frame
 # as x centre, y centre, length, width (m), and its height. The exporter writes two zones from it into the
 # model's metadata; `Detector` drops the boxes whose centre lies in the first (the footprint grown by
 # EGO_MARGIN_M: the network has drawn a vehicle on the point-free shadow around a real sensor, centred

@@ -15,9 +15,9 @@ from lef_runtime.errors import InputError
 from lef_runtime.geometry import yaw_pose
 from lef_runtime.io.mcap_out import McapWriter
 from lef_runtime.io.readers import encode_pointcloud2
+from lef_sim.evaluation import parse_seeds
 from lef_tools.cli import main
 from lef_tools.detect import parse_extrinsic
-from lef_tools.evaluation import parse_seeds
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer

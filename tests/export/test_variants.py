@@ -7,7 +7,7 @@ import onnx
 import pytest
 from lef_export.variants import make_variants, traced_nodes
 from lef_runtime.detector import BUNDLED_MODEL, Detector
-from lef_tools.sim import SimConfig, iter_sequence
+from lef_sim.sim import SimConfig, iter_sequence
 
 
 @pytest.mark.slow

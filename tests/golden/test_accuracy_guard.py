@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 import pytest
-from lef_tools.evaluation import evaluate_model
+from lef_sim.evaluation import evaluate_model
 
 ROOT = Path(__file__).resolve().parents[2]
 RECORD = ROOT / "results" / "guard"

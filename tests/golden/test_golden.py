@@ -14,7 +14,7 @@ from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend, RecordingBackend
 from lef_runtime.detector import Detector
 from lef_runtime.voxelize import voxelize
-from lef_tools.parity import output_differences
+from lef_sim.parity import output_differences
 
 GOLDEN = Path(__file__).resolve().parents[2] / "golden"
 sys.path.insert(0, str(GOLDEN))

@@ -159,7 +159,7 @@ def test_training_sequences_draw_their_lidar_from_the_named_presets(tmp_path):
     from dataclasses import replace
 
     from lef_runtime.errors import InputError
-    from lef_tools.sim_config import SENSOR_PRESETS
+    from lef_sim.sim_config import SENSOR_PRESETS
 
     cfg = replace(_tiny_train_config(1), sensors=("hdl64e", "vlp32c"))
     drawn = [cfg.sequence_sim(1_000_000 + s) for s in range(20)]

@@ -26,8 +26,8 @@ from lef_runtime.detector import Detections, Detector, DetectorState
 from lef_runtime.errors import ContractVersionError, GraphSpecError, ModelLoadError
 from lef_runtime.geometry import yaw_pose
 from lef_runtime.io.readers import open_recording
+from lef_sim.sim import SimConfig, iter_sequence
 from lef_tools.cli import main
-from lef_tools.sim import SimConfig, iter_sequence
 from mcap.writer import CompressionType
 from onnx import numpy_helper
 

@@ -1,5 +1,7 @@
-"""The packages' layering: the runtime an integrator ships stands alone, and no modules import each other
-in a circle (every import statement counts, those inside functions and type-only ones included)."""
+"""The packages' layering: one chain, lef_runtime <- lef_sim <- lef_model <- lef_export <- lef_tools, each
+importing only the packages before it; the runtime an integrator ships stands alone, and no modules
+import each other in a circle (every import statement counts, those inside functions and type-only ones
+included)."""
 
 from __future__ import annotations
 
@@ -12,8 +14,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = {"lef_runtime": ROOT / "runtime", "lef_tools": ROOT / "tools", "lef_model": ROOT / "model_src",
-            "lef_export": ROOT / "export"}
+PACKAGES = {"lef_runtime": ROOT / "runtime", "lef_sim": ROOT / "sim", "lef_model": ROOT / "model_src",
+            "lef_export": ROOT / "export", "lef_tools": ROOT / "tools"}  # in the chain's order
+CHAIN = list(PACKAGES)
 
 
 def project_modules() -> dict[str, Path]:
@@ -58,13 +61,26 @@ def test_no_module_imports_itself_through_others():
         pytest.fail(f"import cycle: {' -> '.join(cycle.args[1])}")
 
 
+def test_every_import_points_down_the_chain():
+    """A module imports its own package and those before it in CHAIN: nothing upward, lazily or not."""
+    modules = project_modules()
+    upward = []
+    for name, path in modules.items():
+        rank = CHAIN.index(name.split(".")[0])
+        for target in imported_names(name, path):
+            top = target.split(".")[0]
+            if top in CHAIN and CHAIN.index(top) > rank:
+                upward.append(f"{path.relative_to(ROOT)} imports {target}")
+    assert not upward, "\n".join(sorted(set(upward)))
+
+
 def test_the_runtime_names_nothing_of_the_tools_the_model_the_export_or_torch():
     modules = project_modules()
     for name, path in modules.items():
         if name.split(".")[0] != "lef_runtime":
             continue
         foreign = {m for m in imported_names(name, path)
-                   if m.split(".")[0] in ("lef_tools", "lef_model", "lef_export", "torch", "onnx")}
+                   if m.split(".")[0] in ("lef_sim", "lef_tools", "lef_model", "lef_export", "torch", "onnx")}
         assert not foreign, f"{path.relative_to(ROOT)} imports {sorted(foreign)}"
 
 
@@ -92,5 +108,6 @@ def test_stepping_a_detector_loads_none_of_the_tools_or_their_libraries():
     assert done.returncode == 0, done.stderr[-3000:]
     loaded = set(done.stdout.strip().splitlines()[-1].split(","))
     assert "lef_runtime" in loaded and "onnxruntime" in loaded
-    unwanted = {"lef_tools", "lef_model", "lef_export", "torch", "scipy", "matplotlib", "tqdm"} & loaded
+    unwanted = {"lef_sim", "lef_tools", "lef_model", "lef_export", "torch", "scipy", "matplotlib",
+                "tqdm"} & loaded
     assert not unwanted, f"stepping a Detector loaded {sorted(unwanted)}"

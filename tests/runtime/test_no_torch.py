@@ -1,5 +1,6 @@
-"""The runtime and the `lef` tools never need torch: every module imports and the bundled model runs with
-torch blocked."""
+"""The runtime, the simulator and the `lef` tools never need torch: every module imports and the bundled
+model runs with torch blocked. The studies (diagnose, ablations, turn test) run the PyTorch model: their
+commands need the train extra, as `lef train` does."""
 
 from __future__ import annotations
 
@@ -9,13 +10,15 @@ import sys
 CODE = """
 import importlib, pkgutil, sys
 sys.modules["torch"] = None  # any `import torch` now raises ImportError
-import lef_runtime, lef_tools
-for package in (lef_runtime, lef_tools):
+import lef_runtime, lef_sim, lef_tools
+STUDIES = {"lef_tools.diagnose", "lef_tools.ablation", "lef_tools.turn_test"}
+for package in (lef_runtime, lef_sim, lef_tools):
     for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
-        importlib.import_module(module.name)
+        if module.name not in STUDIES:
+            importlib.import_module(module.name)
 from lef_runtime import Detector
 from lef_tools.cli import main
-from lef_tools.sim import SimConfig, iter_sequence
+from lef_sim.sim import SimConfig, iter_sequence
 detector = Detector()
 for frame in iter_sequence(5, 2, SimConfig(beams=16, azimuth_steps=500)):
     detections = detector.step(frame.points, frame.pose, frame.timestamp)
@@ -27,7 +30,8 @@ print("ok", sys.modules["torch"])
 
 
 def test_every_runtime_module_imports_and_the_bundled_model_runs_with_torch_blocked():
-    """With `torch` unimportable, all of lef_runtime and lef_tools import, the Detector runs the bundled
+    """With `torch` unimportable, all of lef_runtime, lef_sim and lef_tools but the studies import, the
+    Detector runs the bundled
     model over two frames, `lef inspect` works and `lef train` refuses with a message instead of a
     traceback."""
     done = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=300)

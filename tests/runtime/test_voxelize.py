@@ -242,7 +242,7 @@ def test_columns_beyond_the_grid_features_are_ignored_even_when_not_finite():
 
 def test_counts_add_up_on_a_simulated_frame_with_overflow():
     """On a simulated 100k-point frame: points_in = kept + nonfinite + out_of_range + both overflows."""
-    from lef_tools.sim import simulate_sequence
+    from lef_sim.sim import simulate_sequence
 
     pts = simulate_sequence(0, 1).frames[0].points.copy()
     pts[::1000, 2] = np.nan

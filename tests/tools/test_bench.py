@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 import torch
+from lef_sim.sim import SimConfig
 from lef_tools.bench import format_bench, graph_macs, matmul_macs, matmul_rate, plot_history, run_bench
 from lef_tools.cli import main
 from lef_tools.graph_profile import node_parts
-from lef_tools.sim import SimConfig
 from model_fixtures import SMALL_GRID
 
 SMALL_SIM = SimConfig(beams=16, azimuth_steps=400)  # ~5k points a frame: the small model's grid is 12.8 m
@@ -234,7 +234,7 @@ def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):
     """With torch unimportable, the bench module imports and its onnxruntime-only sections still run."""
     code = ("import sys; sys.modules['torch'] = None\n"
             "from lef_tools.bench import detector_loop, graph_macs, matmul_rate, standard_frames\n"
-            "from lef_tools.sim import SimConfig\n"
+            "from lef_sim.sim import SimConfig\n"
             "frames = standard_frames(2, config=SimConfig(beams=8, azimuth_steps=200))\n"
             f"loop = detector_loop({str(small_onnx)!r}, frames, 0, 1, 1, (1,), keep_inputs=True)\n"
             f"macs = graph_macs({str(small_onnx)!r}, loop['graph_inputs'])\n"

@@ -38,13 +38,13 @@ from lef_runtime.backend import OnnxBackend, RecordingBackend, session_options
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.voxelize import graph_inputs, voxelize
+from lef_sim.progress import Say, silent
+from lef_sim.sim import SimConfig, iter_sequence
+from lef_sim.stacking import stack_sweeps
+from lef_sim.timing import RawFrame, loop_stats, stage_percentiles
 
 from .compare import compare_graphs, format_compare, recording_frames
 from .graph_profile import format_profile, graph_profile
-from .progress import Say, silent
-from .sim import SimConfig, iter_sequence
-from .stacking import stack_sweeps
-from .timing import RawFrame, loop_stats, stage_percentiles
 
 BENCH_SEED = 7  # the fixed simulated validation sequence (training uses seeds >= 1,000,000)
 HISTORIES = (3, 6, 9)  # frames of history at which LEF and point stacking are compared
@@ -476,7 +476,7 @@ def variants_section(model: str, sequence: Sequence[RawFrame], warmup: int, thre
         except LefError as error:  # a graph onnxruntime cannot open or run on CPU (e.g. no fp16 kernel)
             made[name] = {"skipped": f"onnxruntime cannot run it: {error}"[:400]}
     if with_ap:
-        from .evaluation import ap_summary, evaluate_model
+        from lef_sim.evaluation import ap_summary, evaluate_model
 
         for name, entry in made.items():
             if "loop" in entry:

@@ -17,9 +17,8 @@ from pathlib import Path
 
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.postprocess import NMS_IOU
-
-from .progress import bars, to_stderr
-from .sim_config import SENSOR_PRESETS, WORLDS
+from lef_sim.progress import bars, to_stderr
+from lef_sim.sim_config import SENSOR_PRESETS, WORLDS
 
 FAILED, INCOMPLETE = 1, 3  # exit codes (0: done; 2: a usage error, which argparse reports and exits with)
 
@@ -366,7 +365,7 @@ def _add_ablate(p: argparse.ArgumentParser) -> None:
 
 def _run_ablate(args: argparse.Namespace) -> int:
     _train_extra("ablate")
-    from lef_model.ablation import rewrite_tables, run_plan
+    from lef_tools.ablation import rewrite_tables, run_plan
 
     if args.tables_only:
         rewrite_tables(args.plan, args.output)
@@ -389,9 +388,8 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
 
 def _run_simulate(args: argparse.Namespace) -> int:
     from lef_runtime.io.mcap_out import write_sequence_mcap
-
-    from .sim import Sequence, SimConfig, iter_sequence
-    from .sim_config import sensor_preset
+    from lef_sim.sim import Sequence, SimConfig, iter_sequence
+    from lef_sim.sim_config import sensor_preset
 
     clutter = WORLDS[args.world]
     config = sensor_preset(args.sensor, clutter=clutter) if args.sensor else SimConfig(clutter=clutter)
@@ -527,8 +525,8 @@ def _add_eval(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_model, parse_seeds, write_json
-    from .metrics import format_table
+    from lef_sim.evaluation import evaluate_model, parse_seeds, write_json
+    from lef_sim.metrics import format_table
 
     model = args.model
     if args.checkpoint is not None:
@@ -564,7 +562,8 @@ def _add_eval_real(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval_real(args: argparse.Namespace) -> int:
-    from .evaluation import write_json
+    from lef_sim.evaluation import write_json
+
     from .real_eval import evaluate_real, format_real
 
     report = evaluate_real(args.data, args.model, args.threads, png_dir=args.png_dir, progress=bars)
@@ -584,7 +583,8 @@ def _add_sim_vs_real(p: argparse.ArgumentParser) -> None:
 
 
 def _run_sim_vs_real(args: argparse.Namespace) -> int:
-    from .evaluation import write_json
+    from lef_sim.evaluation import write_json
+
     from .sim_vs_real import compare
 
     report = compare(args.data, args.output, args.real, args.seed)
@@ -602,8 +602,9 @@ def _add_clutter_vs_real(p: argparse.ArgumentParser) -> None:
 
 
 def _run_clutter_vs_real(args: argparse.Namespace) -> int:
+    from lef_sim.evaluation import write_json
+
     from .clutter_vs_real import clutter_vs_real
-    from .evaluation import write_json
 
     report = clutter_vs_real(args.data, args.output, args.model)
     write_json(Path(args.output) / "clutter_vs_real.json", report)
@@ -624,7 +625,8 @@ def _add_thresholds(p: argparse.ArgumentParser) -> None:
 
 
 def _run_thresholds(args: argparse.Namespace) -> int:
-    from .evaluation import parse_seeds, write_json
+    from lef_sim.evaluation import parse_seeds, write_json
+
     from .thresholds import choose_thresholds
 
     report = choose_thresholds(args.model, parse_seeds(args.seeds), args.frames, args.world, args.threads,
@@ -675,14 +677,15 @@ def _alphas(text: str) -> tuple[float, ...]:
 def _run_diagnose(args: argparse.Namespace) -> int:
     _train_extra("diagnose")
     from lef_model.checkpoint import SHIPPED, load_checkpoint
-    from lef_model.diagnose import diagnose, format_report
+    from lef_sim.evaluation import parse_seeds, write_json
 
-    from .evaluation import parse_seeds, write_json
+    from lef_tools.diagnose import diagnose, format_report
 
     path = args.checkpoint or str(SHIPPED)
     if args.turns:
         import torch
-        from lef_model.turn_test import format_turns, turn_test
+
+        from lef_tools.turn_test import format_turns, turn_test
 
         torch.set_num_threads(args.threads)
         rows = turn_test(load_checkpoint(path)[0], parse_seeds(args.seeds), args.frames, args.turns, bars)

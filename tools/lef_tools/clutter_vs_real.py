@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 from lef_runtime.detector import Detector
 from lef_runtime.geometry import transform_boxes
+from lef_sim.sim import simulate_sequence
+from lef_sim.sim_config import WORLDS, Clutter, sensor_preset
+from lef_sim.sim_world import build_world
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .phantoms import near_bins
 from .real_eval import _scored, real_frames
-from .sim import simulate_sequence
-from .sim_config import WORLDS, Clutter, sensor_preset
-from .sim_world import build_world
 
 CROP_M = 1.6  # half the side of the square cut around a thing
 RANGE_M = (6.0, 20.0)  # the simulated things shown lie this far from the sensor

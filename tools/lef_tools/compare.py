@@ -18,8 +18,7 @@ from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend, RecordingBackend, session_options
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
-
-from .timing import RawFrame
+from lef_sim.timing import RawFrame
 
 
 def graph_inputs(model: str, frames: Sequence[RawFrame], warmup: int, threads: int

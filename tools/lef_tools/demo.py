@@ -16,9 +16,7 @@ from lef_runtime.errors import OutputError
 from lef_runtime.io.boxes import GROUND_TRUTH_COLOR
 from lef_runtime.io.jsonl import JsonlWriter, frame_record
 from lef_runtime.io.mcap_out import McapWriter
-
-from .bev import draw_bev, grid_extent
-from .evaluation import (
+from lef_sim.evaluation import (
     ap_summary,
     detection_counts,
     format_ap,
@@ -28,9 +26,11 @@ from .evaluation import (
     run_sequence,
     write_json,
 )
-from .metrics import evaluate
-from .progress import Progress, quiet
-from .sim import Frame, SimConfig
+from lef_sim.metrics import evaluate
+from lef_sim.progress import Progress, quiet
+from lef_sim.sim import Frame, SimConfig
+
+from .bev import draw_bev, grid_extent
 
 DEFAULT_SEED = 7  # a validation seed (training uses seeds >= 1,000,000)
 DEFAULT_FRAMES = 40

@@ -22,11 +22,11 @@ from lef_runtime.io.mcap_out import McapWriter
 from lef_runtime.io.mcap_reader import McapRecording
 from lef_runtime.io.readers import RecordedFrame, Recording, open_recording
 from lef_runtime.postprocess import NMS_IOU
+from lef_sim.evaluation import format_stats, frame_stats, model_name
+from lef_sim.progress import Progress, quiet
 from scipy.spatial.transform import Rotation
 
 from .bev import draw_bev, grid_extent
-from .evaluation import format_stats, frame_stats, model_name
-from .progress import Progress, quiet
 
 POINTS_TOPIC, POSE_TOPIC, DETECTIONS_TOPIC = "/lef/points", "/lef/pose", "/lef/detections"
 FILE_VEHICLE_FRAME = "base_link"  # the vehicle frame named for point cloud files, which carry none

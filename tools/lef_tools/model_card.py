@@ -8,8 +8,7 @@ import json
 from pathlib import Path
 
 from lef_runtime.errors import InputError
-
-from .metrics import BREAKDOWNS
+from lef_sim.metrics import BREAKDOWNS
 
 
 def cell(lef: dict, base: dict, key: str) -> str:

@@ -37,12 +37,12 @@ from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import points_in_boxes, transform_boxes, wrap_angle
 from lef_runtime.io.readers import open_recording
+from lef_sim.evaluation import in_grid
+from lef_sim.metrics import evaluate
+from lef_sim.progress import Progress, quiet
 
 from .bev import draw_bev, grid_extent
-from .evaluation import in_grid
-from .metrics import evaluate
 from .phantoms import format_phantoms, frame_phantoms, near_bins, total_phantoms
-from .progress import Progress, quiet
 
 KITTI_SENSOR_HEIGHT = 1.73  # m, as the folder reader's KITTI default
 # m: the AV2 egovehicle origin (the rear axle's centre) above the road, measured on the labelled sweep: the

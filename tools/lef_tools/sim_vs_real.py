@@ -18,12 +18,12 @@ from lef_runtime.contract import Grid
 from lef_runtime.detector import prepare_points
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import points_in_boxes
+from lef_sim.sim import simulate_sequence
+from lef_sim.sim_config import SENSOR_PRESETS, sensor_preset
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .real_eval import LabelledFrame, argoverse_frame, kitti_frames
-from .sim import simulate_sequence
-from .sim_config import SENSOR_PRESETS, sensor_preset
 
 RANGE_BINS = np.arange(0.0, 80.5, 1.0)  # metres from the sensor, one bin a metre
 CAR_RANGES = ((5.0, 15.0), (25.0, 35.0), (45.0, 55.0))  # "a car at 10, 30 and 50 m"

@@ -15,12 +15,12 @@ from collections.abc import Sequence
 
 import numpy as np
 from lef_runtime.detector import Detector
+from lef_sim.evaluation import check_seeds, run_sequence
+from lef_sim.progress import Progress, quiet
+from lef_sim.sim import SimConfig
+from lef_sim.sim_config import world_clutter
 
-from .evaluation import check_seeds, run_sequence
 from .phantoms import NEAR_M
-from .progress import Progress, quiet
-from .sim import SimConfig
-from .sim_config import world_clutter
 
 MIN_SCORE = 0.05  # the sweep's floor: the graph marks boxes below the model's min_box_score invalid
 CANDIDATES = np.round(np.arange(0.10, 0.951, 0.01), 2)  # thresholds tried

@@ -23,21 +23,20 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from lef_model.backend import TorchBackend
+from lef_model.heads import decode_boxes, top_boxes
+from lef_model.model import LEF
+from lef_model.targets import build_targets, token_centres
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import points_in_boxes
 from lef_runtime.iou import iou_3d
 from lef_runtime.postprocess import NMS_IOU, nms_bev  # the runtime's default IoU: the variant it runs
-from lef_tools.evaluation import ground_truth_of
-from lef_tools.metrics import LEVEL_1_MIN_POINTS, evaluate
-from lef_tools.progress import Progress, quiet
-from lef_tools.sim import SimConfig, iter_sequence
-
-from .backend import TorchBackend
-from .heads import decode_boxes, top_boxes
-from .model import LEF
-from .targets import build_targets, token_centres
+from lef_sim.evaluation import ground_truth_of
+from lef_sim.metrics import LEVEL_1_MIN_POINTS, evaluate
+from lef_sim.progress import Progress, quiet
+from lef_sim.sim import SimConfig, iter_sequence
 
 PART_NAMES = ("centre_m", "z_m", "log_length", "log_width", "log_height", "heading_deg", "iou_3d",
               "iou_3d_true_centre")

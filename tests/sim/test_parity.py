@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from lef_runtime import contract as c
-from lef_tools.parity import box_differences, history_differences
+from lef_sim.parity import box_differences, history_differences
 
 
 def _outputs(boxes: list[list[float]], scores: list[float], full: bool = False) -> dict[str, np.ndarray]:

@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes, transform_points
-from lef_tools.sim import Frame, SimConfig, iter_sequence, simulate_sequence
-from lef_tools.sim_config import SENSOR_PRESETS, sensor_preset
-from lef_tools.sim_lidar import RayGrid
-from lef_tools.sim_world import build_world, ego_body
+from lef_sim.sim import Frame, SimConfig, iter_sequence, simulate_sequence
+from lef_sim.sim_config import SENSOR_PRESETS, sensor_preset
+from lef_sim.sim_lidar import RayGrid
+from lef_sim.sim_world import build_world, ego_body
 from scipy.spatial import cKDTree
 
 FAST = SimConfig(azimuth_steps=500)  # a quarter of the rays: same world, coarser sweep
@@ -119,7 +119,7 @@ def test_ground_returns_lie_at_z_zero(sequences):
 def test_a_tilted_ground_carries_the_returns_and_the_objects_and_no_tilt_changes_nothing():
     """max_tilt_deg: the ground returns lie on the sequence's tilted plane (not on z = 0), every box stands
     on that plane with its points inside it, and the same seed's world, objects and noise are kept."""
-    from lef_tools.sim import ground_tilt
+    from lef_sim.sim import ground_tilt
 
     level = simulate_sequence(5, 1, FAST).frames[0]
     tilted = simulate_sequence(5, 1, dataclasses.replace(FAST, max_tilt_deg=1.5)).frames[0]

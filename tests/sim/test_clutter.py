@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes
+from lef_sim.sim import SimConfig, _render, simulate_sequence
+from lef_sim.sim_config import WORLDS, Clutter, sensor_preset, world_clutter
+from lef_sim.sim_lidar import RayGrid
+from lef_sim.sim_world import World, build_world, ego_body
 from lef_tools.clutter_vs_real import clutter_vs_real
-from lef_tools.sim import SimConfig, _render, simulate_sequence
-from lef_tools.sim_config import WORLDS, Clutter, sensor_preset, world_clutter
-from lef_tools.sim_lidar import RayGrid
-from lef_tools.sim_world import World, build_world, ego_body
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 KINDS = [f.name for f in dataclasses.fields(Clutter) if f.name.endswith("_per_100m")]

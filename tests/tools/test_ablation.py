@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 import torch
-from lef_model.ablation import load_plan, model_config, rewrite_tables, run_plan, train_config
 from lef_model.data import fixed_history
 from lef_runtime.errors import InputError
+from lef_tools.ablation import load_plan, model_config, rewrite_tables, run_plan, train_config
 from model_fixtures import SMALL_GRID, frame_inputs, random_points, small_config
 
 GRID_KEYS = ("x_min", "x_max", "y_min", "y_max", "max_pillars", "max_points_per_pillar", "history_size",

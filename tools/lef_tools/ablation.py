@@ -25,20 +25,19 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from lef_model.backend import TorchBackend
+from lef_model.checkpoint import load_checkpoint
+from lef_model.config import ModelConfig, default_config, variant_config
+from lef_model.train import StepCallback, TrainConfig, train
 from lef_runtime import contract as c
 from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.voxelize import graph_inputs, voxelize
-from lef_tools.evaluation import check_seeds, ground_truth_of, run_sequence
-from lef_tools.metrics import SPEED_BUCKETS, evaluate
-from lef_tools.progress import Progress, quiet
-from lef_tools.sim import simulate_sequence
-from lef_tools.stacking import stack_sweeps
-
-from .backend import TorchBackend
-from .checkpoint import load_checkpoint
-from .config import ModelConfig, default_config, variant_config
-from .train import StepCallback, TrainConfig, train
+from lef_sim.evaluation import check_seeds, ground_truth_of, run_sequence
+from lef_sim.metrics import SPEED_BUCKETS, evaluate
+from lef_sim.progress import Progress, quiet
+from lef_sim.sim import simulate_sequence
+from lef_sim.stacking import stack_sweeps
 
 SCORE_THRESHOLD = 0.05  # every run is scored on its detections above this (as `lef eval --score-threshold`)
 COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens")

@@ -13,14 +13,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from lef_model.backend import TorchBackend
+from lef_model.model import LEF
 from lef_runtime.detector import Detector
 from lef_runtime.geometry import transform_boxes, wrap_angle
-from lef_tools.metrics import LEVEL_1_MIN_POINTS
-from lef_tools.progress import Progress, quiet
-from lef_tools.sim import SimConfig, iter_sequence
-
-from .backend import TorchBackend
-from .model import LEF
+from lef_sim.metrics import LEVEL_1_MIN_POINTS
+from lef_sim.progress import Progress, quiet
+from lef_sim.sim import SimConfig, iter_sequence
 
 RADIUS_M = 40.0  # vehicles this close to the sensor stay inside the grid at any turn
 MATCH_M = 1.5  # a box matches a vehicle whose centre lies this close to its own

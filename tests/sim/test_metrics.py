@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 from lef_runtime.errors import InputError
-from lef_tools.metrics import (
+from lef_sim.metrics import (
     CLASS_NAMES,
     LEVELS,
     evaluate,

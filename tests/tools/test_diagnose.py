@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from lef_model.checkpoint import SHIPPED, load_checkpoint
-from lef_model.diagnose import VARIANTS, diagnose, format_report, place_long_vehicles
+from lef_tools.diagnose import VARIANTS, diagnose, format_report, place_long_vehicles
 
 
 @pytest.fixture(scope="module")

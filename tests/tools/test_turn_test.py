@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from lef_model.turn_test import axis_error_deg, format_turns, match_headings, turn_test, yaw_transform
 from lef_runtime.geometry import transform_boxes
+from lef_tools.turn_test import axis_error_deg, format_turns, match_headings, turn_test, yaw_transform
 
 
 def test_axis_error_counts_a_half_turn_as_the_same_box_and_wraps():
