@@ -14,7 +14,7 @@ ATTENTIONS = ("self", "cross", "mix")
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
           "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1,
-          "diffusion_layers": 2}
+          "diffusion_layers": 2, "diffusion_sparse": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -45,6 +45,7 @@ class ModelConfig:
     diffusion_seeds: int = 1024
     diffusion_capacity: int = 4096
     diffusion_layers: int = 2  # window attention layers over the seeds and new cells: regular + shifted, or 1
+    diffusion_sparse: bool = False  # the inner 3 x 3 and every second cell beyond (diffusion_offsets)
     # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
     iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
     # Every window attention layer also tells each token where the keys its heads attend to lie (their

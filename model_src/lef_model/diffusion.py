@@ -19,12 +19,21 @@ from .sparse import lookup, take
 SHARPNESS = 50.0  # per unit of foreground logit: how sharply a shared cell follows its best seed
 
 
+def diffusion_offsets(kernel: int, sparse: bool = False) -> list[tuple[int, int]]:
+    """The (row, col) offsets a seed spawns, row-major: the whole k x k neighbourhood, or with `sparse`
+    its inner 3 x 3 and every second row and column beyond (k = 9: 33 offsets instead of 81, the same
+    reach of +-4 cells; a vehicle's centre lies at most one cell from one of them)."""
+    half = kernel // 2
+    return [(r, c) for r in range(-half, half + 1) for c in range(-half, half + 1)
+            if not sparse or (abs(r) <= 1 and abs(c) <= 1) or (r % 2 == 0 and c % 2 == 0)]
+
+
 class Diffusion(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        k = cfg.diffusion_kernel
-        self.offset = nn.Parameter(torch.zeros(k * k, cfg.d_model))
+        self.offsets = diffusion_offsets(cfg.diffusion_kernel, cfg.diffusion_sparse)
+        self.offset = nn.Parameter(torch.zeros(len(self.offsets), cfg.d_model))
         nn.init.normal_(self.offset, std=0.02)
         self.block = Block(cfg, cfg.diffusion_layers)
 
@@ -40,13 +49,12 @@ class Diffusion(nn.Module):
         top-k, which sorts best first) and the candidates of the cells the capacity cuts are dropped
         before any feature is gathered for them."""
         cfg, g = self.cfg, self.cfg.grid
-        k, t = cfg.diffusion_kernel, coords.shape[0]
+        k, t = len(self.offsets), coords.shape[0]  # k: offsets a seed spawns
         n_seeds = cfg.diffusion_seeds
         fg = torch.where(valid, torch.sigmoid(seg_logits), torch.full_like(seg_logits, -1.0))
         top, seed = torch.topk(torch.cat([fg, fg.new_full((n_seeds,), -1.0)]), n_seeds)  # best first
         seed = take(seed, torch.nonzero(top > cfg.foreground_threshold)[:, 0])  # (F,) all < t
-        step = torch.arange(k, device=coords.device) - k // 2
-        dr, dc = step.repeat_interleave(k), step.repeat(k)  # (k^2,), row-major offsets
+        dr, dc = torch.tensor(self.offsets, dtype=torch.int64, device=coords.device).T  # (k,) each
         rows = take(coords[:, 0], seed)[:, None] + dr  # (F, k^2)
         cols = take(coords[:, 1], seed)[:, None] + dc
         inside = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
@@ -74,8 +82,8 @@ class Diffusion(nn.Module):
         # exp(SHARPNESS * (logit - the best logit)): in effect the most confident seed's, but two seeds
         # whose scores are equal to 1e-7 (as often happens a few cells apart) blend evenly instead of
         # swapping with another library's rounding.
-        logit = take(seg_logits, take(seed, candidate // (k * k)))
-        best = take(take(seg_logits, take(seed, take(wanted, kept) // (k * k))), target)  # its leader's
+        logit = take(seg_logits, take(seed, candidate // k))
+        best = take(take(seg_logits, take(seed, take(wanted, kept) // k)), target)  # its leader's
         weight = torch.exp(SHARPNESS * (logit - best))
         total = weight.new_zeros(kept.shape[0]).index_add(0, target, weight)
         weight = weight / take(total, target)
@@ -87,7 +95,7 @@ class Diffusion(nn.Module):
         """(T, d) tokens -> the union (T + n, d) with its coords (T + n, 2) and validity, and the wanted
         count (1,). The first T rows are the old tokens (the seeds refined), then the n new ones."""
         cfg = self.cfg
-        k2 = cfg.diffusion_kernel**2
+        k2 = len(self.offsets)
         seed, new_coords, (candidate, target, weight), count = self.cells(coords, valid, index, seg_logits)
         seed_x = take(x, seed)
         proposal = take(seed_x, candidate // k2) + take(self.offset, candidate % k2)

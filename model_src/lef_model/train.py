@@ -288,7 +288,8 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
     offset = "diffusion.offset"
     if offset in taken and taken[offset].shape != own[offset].shape \
             and taken[offset].shape[1] == own[offset].shape[1]:  # another kernel of the same width
-        taken[offset] = _shared_offsets(taken[offset], own[offset])
+        taken[offset] = _shared_offsets(taken[offset], source_model.diffusion.offsets, own[offset],
+                                        model.diffusion.offsets)
     ratio = source_model.cfg.head_stride / model.cfg.head_stride
     if ratio != 1.0:  # the box offsets dx, dy are in cells of the head's grid
         for name in ("heads.regression.3.weight", "heads.regression.3.bias"):
@@ -303,14 +304,15 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
     return sorted(set(own) - set(taken))
 
 
-def _shared_offsets(source: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
-    """`own` (k^2, d) offset embeddings, the centre of the smaller kernel taken from `source` (k0^2, d)."""
-    k0, k = math.isqrt(source.shape[0]), math.isqrt(own.shape[0])
-    src, out = source.reshape(k0, k0, -1), own.clone().reshape(k, k, -1)
-    n = min(k0, k)
-    a, b = (k0 - n) // 2, (k - n) // 2
-    out[b:b + n, b:b + n] = src[a:a + n, a:a + n]
-    return out.reshape(k * k, -1)
+def _shared_offsets(source: torch.Tensor, source_offsets: list, own: torch.Tensor, own_offsets: list
+                    ) -> torch.Tensor:
+    """`own` (k, d) offset embeddings, each offset the source kernel also has taken from `source`."""
+    out = own.clone()
+    rows = {offset: i for i, offset in enumerate(source_offsets)}
+    for i, offset in enumerate(own_offsets):
+        if offset in rows:
+            out[i] = source[rows[offset]]
+    return out
 
 
 def _as_dict(cfg: TrainConfig) -> dict:

@@ -103,6 +103,9 @@ def _add_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--diffusion-kernel", type=_odd_kernel, default=None, metavar="K",
                    help="the voxel diffusion's K x K neighbourhood for the stride-1 head (odd K; 0: no "
                    "diffusion; default: ModelConfig's 9)")
+    p.add_argument("--diffusion-sparse", action="store_true",
+                   help="the diffusion spawns the inner 3 x 3 and every second row and column beyond, not "
+                   "the whole K x K (9 x 9: 33 offsets for 81, the same reach)")
     p.add_argument("--diffusion-layers", type=int, default=None, choices=[1, 2],
                    help="window attention layers of the diffusion block: 2 (ModelConfig's, regular and "
                    "shifted) or 1 (the regular partition alone)")
@@ -233,6 +236,8 @@ def _run_train(args: argparse.Namespace) -> int:
         shape["diffusion_kernel"] = args.diffusion_kernel
     if args.diffusion_layers is not None:
         shape["diffusion_layers"] = args.diffusion_layers
+    if args.diffusion_sparse:
+        shape["diffusion_sparse"] = True
     cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
                                            local_conv=args.local_conv, heading=args.heading, **shape),
                       seed=args.seed,
