@@ -45,7 +45,10 @@ class ModelConfig:
     diffusion_seeds: int = 1024
     diffusion_capacity: int = 4096
     diffusion_layers: int = 2  # window attention layers over the seeds and new cells: regular + shifted, or 1
-    diffusion_sparse: bool = False  # the inner 3 x 3 and every second cell beyond (diffusion_offsets)
+    # beyond each seed's own 3 x 3, only the cells of even row and column of the grid: the same +-4-cell
+    # reach, a quarter of the far cells (the union over neighbouring seeds stays a lattice); every cell is
+    # at most one row and one column from a new or occupied one
+    diffusion_sparse: bool = False
     # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
     iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
     # Every window attention layer also tells each token where the keys its heads attend to lie (their

@@ -19,20 +19,17 @@ from .sparse import lookup, take
 SHARPNESS = 50.0  # per unit of foreground logit: how sharply a shared cell follows its best seed
 
 
-def diffusion_offsets(kernel: int, sparse: bool = False) -> list[tuple[int, int]]:
-    """The (row, col) offsets a seed spawns, row-major: the whole k x k neighbourhood, or with `sparse`
-    its inner 3 x 3 and every second row and column beyond (k = 9: 33 offsets instead of 81, the same
-    reach of +-4 cells; a vehicle's centre lies at most one cell from one of them)."""
+def diffusion_offsets(kernel: int) -> list[tuple[int, int]]:
+    """The (row, col) offsets of the k x k neighbourhood a seed spawns, row-major."""
     half = kernel // 2
-    return [(r, c) for r in range(-half, half + 1) for c in range(-half, half + 1)
-            if not sparse or (abs(r) <= 1 and abs(c) <= 1) or (r % 2 == 0 and c % 2 == 0)]
+    return [(r, c) for r in range(-half, half + 1) for c in range(-half, half + 1)]
 
 
 class Diffusion(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.offsets = diffusion_offsets(cfg.diffusion_kernel, cfg.diffusion_sparse)
+        self.offsets = diffusion_offsets(cfg.diffusion_kernel)
         self.offset = nn.Parameter(torch.zeros(len(self.offsets), cfg.d_model))
         nn.init.normal_(self.offset, std=0.02)
         self.block = Block(cfg, cfg.diffusion_layers)
@@ -59,6 +56,9 @@ class Diffusion(nn.Module):
         cols = take(coords[:, 1], seed)[:, None] + dc
         inside = (rows >= 0) & (rows < g.rows) & (cols >= 0) & (cols < g.cols)
         empty = lookup(index, rows, cols, (g.rows, g.cols)) >= t
+        if cfg.diffusion_sparse:  # beyond its own 3 x 3, a seed spawns only the cells of even row and column
+            near = (dr.abs() <= 1) & (dc.abs() <= 1)
+            empty = empty & (near | ((rows % 2 == 0) & (cols % 2 == 0)))
         wanted = torch.nonzero((inside & empty).reshape(-1))[:, 0]  # candidates (w,)
         cell = (rows * g.cols + cols).reshape(-1)[wanted]
         # Sorted by (cell, candidate): each run of equal cells is one new cell, its first candidate the

@@ -218,28 +218,21 @@ def test_a_one_layer_diffusion_block_refines_with_the_regular_partition_alone():
         small_config(diffusion_layers=3)
 
 
-def test_a_sparse_kernel_keeps_the_reach_with_fewer_offsets_and_warm_starts_by_offset(tmp_path):
-    """diffusion_sparse: 9 x 9 becomes its inner 3 x 3 and the even rows and columns (33 offsets, reach
-    +-4); every cell of the 9 x 9 lies within one row and one column of one of them. A full-kernel
-    checkpoint gives each sparse offset its own embedding."""
-    from lef_model.diffusion import diffusion_offsets
-
-    full, sparse = diffusion_offsets(9), diffusion_offsets(9, sparse=True)
-    assert len(full) == 81 and len(sparse) == 33 and set(sparse) < set(full)
-    assert {(r, c) for r in (-1, 0, 1) for c in (-1, 0, 1)} <= set(sparse)
-    assert max(max(abs(r), abs(c)) for r, c in sparse) == 4
-    assert all(min(max(abs(r - a), abs(c - b)) for a, b in sparse) <= 1 for r, c in full)
-    torch.manual_seed(5)
-    nine = LEF(small_config(diffusion_kernel=9))
-    save_checkpoint(tmp_path / "nine.pt", nine)
-    thin = LEF(small_config(diffusion_kernel=9, diffusion_sparse=True))
-    assert "diffusion.offset" not in initialise_from(thin, tmp_path / "nine.pt")
-    for i, offset in enumerate(sparse):
-        torch.testing.assert_close(thin.diffusion.offset[i], nine.diffusion.offset[full.index(offset)])
-    eager = _eager_seeds(thin.cfg)  # and its graph is the dense forward's function
-    inputs = frame_inputs(thin.cfg, random_points(np.random.default_rng(4), 80))
+def test_a_sparse_diffusion_spawns_its_own_3_x_3_and_an_even_lattice_beyond():
+    """diffusion_sparse: the new cells more than one cell from every seed lie on even rows and columns of
+    the grid, and the new cells next to a seed are all there; the graph equals the dense forward."""
+    cfg = small_config(diffusion_kernel=9, diffusion_sparse=True)
+    model = _eager_seeds(cfg)
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(4), 80))
     with torch.no_grad():
-        dense, step = eager(inputs), eager.step(inputs)
-    assert int(dense["diffusion_wanted"]) > 0
+        dense, step = model(inputs), model.step(inputs)
+        full = _eager_seeds(small_config(diffusion_kernel=9))(inputs)
+    n = int(inputs[c.NUM_POINTS].gt(0).sum()) + int(inputs[c.HISTORY_VALID].sum()) + 1  # old tokens, sentinel
+    new = dense["token_coords"][n:][dense["token_valid"][n:]]
+    old = dense["token_coords"][:n][dense["token_valid"][:n]]
+    gap = (new[:, None, :] - old[None, :, :]).abs().amax(dim=2).amin(dim=1)  # to the nearest old token
+    far = new[gap > 1]
+    assert len(far) and bool(((far % 2) == 0).all())
+    assert 0 < int(dense["diffusion_wanted"]) < int(full["diffusion_wanted"])
     for name in c.OUTPUT_NAMES:
         torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)

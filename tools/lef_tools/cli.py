@@ -104,8 +104,8 @@ def _add_train(p: argparse.ArgumentParser) -> None:
                    help="the voxel diffusion's K x K neighbourhood for the stride-1 head (odd K; 0: no "
                    "diffusion; default: ModelConfig's 9)")
     p.add_argument("--diffusion-sparse", action="store_true",
-                   help="the diffusion spawns the inner 3 x 3 and every second row and column beyond, not "
-                   "the whole K x K (9 x 9: 33 offsets for 81, the same reach)")
+                   help="beyond each seed's own 3 x 3, the diffusion spawns only cells of even row and "
+                   "column (the same reach, a quarter of the far cells)")
     p.add_argument("--diffusion-layers", type=int, default=None, choices=[1, 2],
                    help="window attention layers of the diffusion block: 2 (ModelConfig's, regular and "
                    "shifted) or 1 (the regular partition alone)")
