@@ -1,5 +1,6 @@
 """One JSON of what each run's `lef eval -o` (eval.json or eval_lef.json) and `lef eval-real -o`
-(eval_real.json or eval_real_lef.json) files say: LEVEL_1 3D AP on the simulated seeds, and on the real
+(eval_real.json or eval_real_lef.json) files say: LEVEL_1 3D AP on the simulated seeds (and of the
+vehicles over 7 m), and on the real
 frames the lenient vehicle BEV AP and the boxes near an object of their class, of another, of none.
     python experiments/summarise_runs.py OUT.json NAME=FOLDER ...
 """
@@ -24,10 +25,12 @@ def summary(folder: Path) -> dict:
     sim = _first(folder, "eval.json", "eval_lef.json")
     real = _first(folder, "eval_real.json", "eval_real_lef.json")
     classes = sim["results"]["classes"]
+    large = sim["results"]["breakdowns"]["size"]["vehicle"]["large"]
     return {
         "simulated": {"settings": {k: sim["settings"].get(k) for k in ("seeds", "frames", "world")},
                       **{c: {"ap_3d_level_1": classes[c]["LEVEL_1"]["ap_3d"],
-                             "objects": classes[c]["LEVEL_1"]["num_gt"]} for c in CLASSES}},
+                             "objects": classes[c]["LEVEL_1"]["num_gt"]} for c in CLASSES},
+                      "vehicle_over_7m": {key: large["LEVEL_1"][key] for key in ("ap_3d", "num_gt")}},
         "real": {"vehicle_lenient_ap_bev": real["all"]["vehicle"]["lenient_ap_bev_level_2"],
                  "frames": len(real["phantoms"]["per_frame"]), "boxes": real["phantoms"]["all"]},
     }
@@ -40,6 +43,7 @@ def main(out: Path, runs: dict[str, str]) -> None:
     for name, r in report.items():
         sim, boxes = r["simulated"], r["real"]["boxes"]
         print(f"{name:<10}" + " ".join(f"{c} {100 * sim[c]['ap_3d_level_1']:.1f}" for c in CLASSES)
+              + f" (> 7 m {100 * sim['vehicle_over_7m']['ap_3d']:.1f})"
               + f" | real vehicle BEV {100 * r['real']['vehicle_lenient_ap_bev']:.1f} | "
               + " ".join(f"{c} {b['near_own']}/{b['boxes']} near, {b['phantoms_per_frame']:.2f} "
                          "phantoms/frame" for c, b in boxes.items()))
