@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The real-time issue's candidate in training (docs/performance.md, "Smaller diffusions, timed and trained"):
+# the LEF with the 9 x 9 lattice diffusion (--diffusion-sparse) and one stride-2 attention block, from the
+# shipped weights, 2,500 steps at 5e-4 on new sequences (--seed 14), two threads: about 30 minutes here.
+# A session that stops it commits its state to checkpoints/lef_sparse/ (the one resumable checkpoint of
+# the repository, about 5.5 MB); the next session copies it back and the same command resumes.
+set -euo pipefail
+mkdir -p runs/lef_sparse
+if [ ! -f runs/lef_sparse/last.pt ] && [ -f checkpoints/lef_sparse/last.pt ]; then
+  cp checkpoints/lef_sparse/last.pt checkpoints/lef_sparse/train_config.json runs/lef_sparse/
+fi
+S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
+lef train -o runs/lef_sparse --init model_src/lef_model/weights/lef.pt --seed 14 --steps 2500 --lr 5e-4 \
+  --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 2 --diffusion-sparse --stage-blocks 0,1,1,1
+# shipped at the timed constants, then scored as the model card scores:
+lef ship --checkpoint runs/lef_sparse/last.pt -o runs/lef_sparse/shipped.pt --diffusion-seeds 1024 \
+  --diffusion-capacity 4096
+lef export --checkpoint runs/lef_sparse/shipped.pt -o runs/lef_sparse/model.onnx
+lef eval --seeds 0-3 --frames 40 --score-threshold 0.05 --threads 1 --model runs/lef_sparse/model.onnx \
+  -o runs/lef_sparse/eval.json
+lef eval-real --data ../shared/data/real --model runs/lef_sparse/model.onnx -o runs/lef_sparse/eval_real.json
