@@ -91,15 +91,21 @@ def test_no_confident_foreground_means_no_new_tokens():
     assert int(out["diffusion_wanted"]) == 0
 
 
+def _graph_equals_dense_forward(model: LEF) -> dict:
+    """Run `model` on the shared 80-point frame both ways: every contract output of the per-frame graph
+    equals the dense forward's; returns the dense forward's outputs."""
+    inputs = frame_inputs(model.cfg, random_points(np.random.default_rng(4), 80))
+    with torch.no_grad():
+        dense, step = model(inputs), model.step(inputs)
+    for name in c.OUTPUT_NAMES:
+        torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)
+    return dense
+
+
 def test_the_per_frame_graph_with_diffusion_equals_the_dense_forward():
     cfg = small_config()
     model = _eager_seeds(cfg)
-    inputs = frame_inputs(cfg, random_points(np.random.default_rng(4), 80))
-    with torch.no_grad():
-        dense, step = model(inputs), model.step(inputs)
-    assert int(dense["diffusion_wanted"]) > 0
-    for name in c.OUTPUT_NAMES:
-        torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)
+    assert int(_graph_equals_dense_forward(model)["diffusion_wanted"]) > 0
 
 
 def test_a_legacy_config_without_the_new_parts_builds_the_old_model():
@@ -208,12 +214,7 @@ def test_a_one_layer_diffusion_block_refines_with_the_regular_partition_alone():
     assert len(model.diffusion.block.layers) == 1
     two = _eager_seeds(small_config()).diffusion.block.state_dict()
     assert set(model.diffusion.block.state_dict()) < set(two)
-    inputs = frame_inputs(cfg, random_points(np.random.default_rng(4), 80))
-    with torch.no_grad():
-        dense, step = model(inputs), model.step(inputs)
-    assert int(dense["diffusion_wanted"]) > 0
-    for name in c.OUTPUT_NAMES:
-        torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)
+    assert int(_graph_equals_dense_forward(model)["diffusion_wanted"]) > 0
     with pytest.raises(ValueError, match="diffusion_layers"):
         small_config(diffusion_layers=3)
 
@@ -224,8 +225,8 @@ def test_a_sparse_diffusion_spawns_its_own_3_x_3_and_an_even_lattice_beyond():
     cfg = small_config(diffusion_kernel=9, diffusion_sparse=True)
     model = _eager_seeds(cfg)
     inputs = frame_inputs(cfg, random_points(np.random.default_rng(4), 80))
+    dense = _graph_equals_dense_forward(model)
     with torch.no_grad():
-        dense, step = model(inputs), model.step(inputs)
         full = _eager_seeds(small_config(diffusion_kernel=9))(inputs)
     n = int(inputs[c.NUM_POINTS].gt(0).sum()) + int(inputs[c.HISTORY_VALID].sum()) + 1  # old tokens, sentinel
     new = dense["token_coords"][n:][dense["token_valid"][n:]]
@@ -234,5 +235,3 @@ def test_a_sparse_diffusion_spawns_its_own_3_x_3_and_an_even_lattice_beyond():
     far = new[gap > 1]
     assert len(far) and bool(((far % 2) == 0).all())
     assert 0 < int(dense["diffusion_wanted"]) < int(full["diffusion_wanted"])
-    for name in c.OUTPUT_NAMES:
-        torch.testing.assert_close(step[name], dense[name], rtol=1e-5, atol=1e-5)
