@@ -20,8 +20,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 from lef_runtime.contract import CHECKSUM_KEY, ModelMetadata
-from lef_runtime.geometry import yaw_pose
-from lef_runtime.io.mcap_out import quaternion_from_matrix
+from lef_runtime.geometry import quaternion_from_matrix, yaw_pose
 from lef_runtime.io.readers import encode_pointcloud2
 from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer

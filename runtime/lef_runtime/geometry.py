@@ -26,6 +26,49 @@ def yaw_pose(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
     return pose
 
 
+def matrix_from_quaternion(quat: np.ndarray) -> np.ndarray:
+    """3x3 rotation of an (x, y, z, w) quaternion, normalised first (its norm must not be 0)."""
+    x, y, z, w = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) unit quaternion with w >= 0 of a 3x3 rotation matrix (Shepperd's method: from the trace or
+    the largest diagonal entry, so that no division is by a small number)."""
+    r = np.asarray(rotation, dtype=np.float64)
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4)
+    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = (s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
+    elif r[1, 1] >= r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = ((r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s)
+    v = np.array(q) / np.linalg.norm(q)
+    v = -v if v[3] < 0 else v
+    return float(v[0]), float(v[1]), float(v[2]), float(v[3])
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    """The unit quaternion a of the way from q0 to q1 along the shorter arc (a in [0, 1])."""
+    q0, q1 = np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64)
+    dot = float(np.dot(q0, q1))
+    if dot < 0:  # q and -q are one rotation: take the shorter way round
+        q1, dot = -q1, -dot
+    angle = np.arccos(min(dot, 1.0))
+    if angle < 1e-9:
+        return q0
+    q = (np.sin((1 - a) * angle) * q0 + np.sin(a * angle) * q1) / np.sin(angle)
+    return q / np.linalg.norm(q)
+
+
 def relative_pose(prev_pose: np.ndarray, cur_pose: np.ndarray) -> np.ndarray:
     """`prev_from_cur = inv(g_prev) @ g_cur`: maps current vehicle coordinates into the previous frame."""
     return np.linalg.inv(prev_pose) @ cur_pose

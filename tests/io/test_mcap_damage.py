@@ -17,8 +17,7 @@ from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 from mcap_ros1._vendor.genpy import Time as Ros1Time
 from mcap_ros1._vendor.genpy.dynamic import generate_dynamic
-from scipy.spatial.transform import Rotation
-from test_readers import ROS1_POINTCLOUD2, ROS1_TFMESSAGE, T0, sensor_points, vehicle_pose
+from test_readers import ROS1_POINTCLOUD2, ROS1_TFMESSAGE, T0, sensor_points, vehicle_pose, yaw_quaternion
 
 MAGIC = b"\x89MCAP0\r\n"
 CLOUD_TYPES = generate_dynamic("sensor_msgs/PointCloud2", ROS1_POINTCLOUD2)
@@ -51,7 +50,7 @@ def ros1_cloud(k: int, t: float) -> bytes:
 def ros1_tf(t: float) -> bytes:
     """/tf odom -> base_link at `vehicle_pose(t)`, ROS1-serialised."""
     pose = vehicle_pose(t)
-    x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
+    x, y, z, w = yaw_quaternion(pose)
     tx, ty, tz = pose[:3, 3]
     transform = TF_TYPES["geometry_msgs/TransformStamped"](
         header=TF_TYPES["std_msgs/Header"](stamp=ros1_time(t), frame_id="odom"), child_frame_id="base_link",

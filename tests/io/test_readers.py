@@ -35,7 +35,6 @@ from mcap_ros1._vendor.genpy import Time as Ros1Time
 from mcap_ros1._vendor.genpy.dynamic import generate_dynamic
 from mcap_ros1.writer import Writer as Ros1Writer
 from mcap_ros2.writer import Writer as Ros2Writer
-from scipy.spatial.transform import Rotation
 
 SEP = "\n" + "=" * 80 + "\n"
 
@@ -123,8 +122,15 @@ def ros2_time(t: float) -> dict:
     return {"sec": sec, "nanosec": int(round((t - sec) * 1e9))}
 
 
+def yaw_quaternion(pose: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the rotation of a pose that turns about z alone, as the test drives do."""
+    assert np.allclose(pose[2, :3], [0, 0, 1]), "not a rotation about z"
+    half = np.arctan2(pose[1, 0], pose[0, 0]) / 2
+    return 0.0, 0.0, float(np.sin(half)), float(np.cos(half))
+
+
 def ros2_transform(parent: str, child: str, t: float, matrix: np.ndarray) -> dict:
-    x, y, z, w = Rotation.from_matrix(matrix[:3, :3]).as_quat()
+    x, y, z, w = yaw_quaternion(matrix)
     tx, ty, tz = matrix[:3, 3]
     return {"header": {"stamp": ros2_time(t), "frame_id": parent}, "child_frame_id": child,
             "transform": {"translation": {"x": tx, "y": ty, "z": tz},
@@ -132,7 +138,7 @@ def ros2_transform(parent: str, child: str, t: float, matrix: np.ndarray) -> dic
 
 
 def ros2_odometry(t: float, matrix: np.ndarray) -> dict:
-    x, y, z, w = Rotation.from_matrix(matrix[:3, :3]).as_quat()
+    x, y, z, w = yaw_quaternion(matrix)
     tx, ty, tz = matrix[:3, 3]
     zero = {"x": 0.0, "y": 0.0, "z": 0.0}
     return {"header": {"stamp": ros2_time(t), "frame_id": "odom"}, "child_frame_id": "base_link",
@@ -376,7 +382,7 @@ def test_ros1_big_endian_clouds_with_tf_message_read_with_given_extrinsic(tmp_pa
     with open(path, "wb") as f:
         writer = Ros1Writer(f)
         for t in TF_STAMPS:
-            x, y, z, w = Rotation.from_matrix(vehicle_pose(t)[:3, :3]).as_quat()
+            x, y, z, w = yaw_quaternion(vehicle_pose(t))
             tx, ty, tz = vehicle_pose(t)[:3, 3]
             transform = tf_types["geometry_msgs/TransformStamped"](
                 header=tf_types["std_msgs/Header"](stamp=Ros1Time(int(t), int(round((t % 1) * 1e9))),
@@ -424,7 +430,7 @@ def test_foxglove_point_cloud_applies_its_own_pose_and_frame_transforms(tmp_path
         for t in TF_STAMPS:
             message = FrameTransform(parent_frame_id="world", child_frame_id="base_link")
             message.timestamp.FromNanoseconds(int(round(t * 1e9)))
-            x, y, z, w = Rotation.from_matrix(vehicle_pose(t)[:3, :3]).as_quat()
+            x, y, z, w = yaw_quaternion(vehicle_pose(t))
             message.translation.x, message.translation.y = vehicle_pose(t)[:2, 3]
             message.rotation.x, message.rotation.y, message.rotation.z, message.rotation.w = x, y, z, w
             writer.write_message("/tf", message, log_time=int(t * 1e9))

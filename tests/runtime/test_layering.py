@@ -74,13 +74,18 @@ def test_every_import_points_down_the_chain():
     assert not upward, "\n".join(sorted(set(upward)))
 
 
+# what lef-runtime's own distribution does not install (its pyproject.toml lists numpy, onnxruntime and mcap)
+FOREIGN_TO_THE_RUNTIME = ("lef_sim", "lef_tools", "lef_model", "lef_export", "torch", "onnx", "scipy",
+                          "matplotlib", "tqdm", "shapely")
+
+
 def test_the_runtime_names_nothing_of_the_tools_the_model_the_export_or_torch():
     modules = project_modules()
     for name, path in modules.items():
         if name.split(".")[0] != "lef_runtime":
             continue
         foreign = {m for m in imported_names(name, path)
-                   if m.split(".")[0] in ("lef_sim", "lef_tools", "lef_model", "lef_export", "torch", "onnx")}
+                   if m.split(".")[0] in FOREIGN_TO_THE_RUNTIME}
         assert not foreign, f"{path.relative_to(ROOT)} imports {sorted(foreign)}"
 
 

@@ -9,18 +9,21 @@ import sys
 import pytest
 
 # One process per setting, since malloc's thresholds stay set for the life of a process. It voxelizes 12
-# frames, allocating and freeing others' buffers in between as the loop does, and prints the minor page
-# faults of each frame's voxelize.
+# random frames of 100k-120k points, allocating and freeing others' buffers in between as the loop does,
+# and prints the minor page faults of each frame's voxelize.
 LOOP = """
 import json, resource, sys
 from lef_runtime.contract import Grid
 from lef_runtime.detector import prepare_points
 from lef_runtime.memory import keep_freed_memory
 from lef_runtime.voxelize import voxelize
-from lef_tools.bench import standard_frames
+import numpy as np
 kept = keep_freed_memory() if sys.argv[1] == "kept" else None
 grid = Grid()
-frames = [prepare_points(points, grid).points for points, _, _ in standard_frames(3)]
+rng = np.random.default_rng(0)
+clouds = [np.c_[rng.uniform(-60, 60, (n, 2)), rng.uniform(-2, 3, (n, 1)), rng.uniform(0, 1, (n, 1))]
+          for n in (100_000, 110_000, 120_000)]
+frames = [prepare_points(cloud.astype(np.float32), grid).points for cloud in clouds]
 faults = []
 for i in range(12):
     scratch = [bytearray(size << 20) for size in (1, 3, 5)]

@@ -7,6 +7,10 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
+pytest.importorskip("lef_tools", reason="the tools are the root package's, not lef-runtime's")
+
 CODE = """
 import importlib, pkgutil, sys
 sys.modules["torch"] = None  # any `import torch` now raises ImportError

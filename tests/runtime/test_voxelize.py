@@ -242,9 +242,8 @@ def test_columns_beyond_the_grid_features_are_ignored_even_when_not_finite():
 
 def test_counts_add_up_on_a_simulated_frame_with_overflow():
     """On a simulated 100k-point frame: points_in = kept + nonfinite + out_of_range + both overflows."""
-    from lef_sim.sim import simulate_sequence
-
-    pts = simulate_sequence(0, 1).frames[0].points.copy()
+    sim = pytest.importorskip("lef_sim.sim", reason="the simulator is the root package's, not lef-runtime's")
+    pts = sim.simulate_sequence(0, 1).frames[0].points.copy()
     pts[::1000, 2] = np.nan
     grid = Grid(max_pillars=4096, max_points_per_pillar=8)
     p = voxelize(pts, grid)

@@ -34,6 +34,7 @@ from mcap_protobuf.writer import Writer
 
 from ..contract import CLASS_NAMES
 from ..errors import InputError, OutputError
+from ..geometry import quaternion_from_matrix
 from .boxes import CLASS_COLORS, GROUND_TRUTH_COLOR, as_boxes
 
 # RGB in [0, 1] per class index (vehicle, pedestrian, cyclist); readable on dark and light backgrounds.
@@ -52,27 +53,6 @@ def timestamp_ns(seconds: float) -> int:
 
 def _stamp(ns: int) -> Timestamp:
     return Timestamp(seconds=ns // _NS_PER_S, nanos=ns % _NS_PER_S)
-
-
-def quaternion_from_matrix(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) unit quaternion with w >= 0 of a 3x3 rotation matrix (Shepperd's method)."""
-    r = np.asarray(rotation, dtype=np.float64)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0:
-        s = 2.0 * math.sqrt(1.0 + trace)
-        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4)
-    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = (s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
-    elif r[1, 1] >= r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = ((r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s)
-    v = np.array(q) / np.linalg.norm(q)
-    v = -v if v[3] < 0 else v
-    return float(v[0]), float(v[1]), float(v[2]), float(v[3])
 
 
 def _box_label(class_name: str, track_id: int | None, score: float | None) -> str:

@@ -30,7 +30,6 @@ from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
-from scipy.spatial.transform import Rotation
 
 from ..errors import (
     LefError,
@@ -39,7 +38,7 @@ from ..errors import (
     TruncatedRecordingError,
     UnsupportedRecordingError,
 )
-from ..geometry import transform_points
+from ..geometry import matrix_from_quaternion, quaternion_from_matrix, slerp, transform_points
 from .pointcloud2 import decode_pointcloud2, unpack_points
 from .recording import ReadReport, RecordedFrame, height_extrinsic
 
@@ -321,7 +320,7 @@ def rigid(translation: Any, rotation: Any) -> np.ndarray:
     quat = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
     matrix = np.eye(4)
     if np.linalg.norm(quat) > 0:
-        matrix[:3, :3] = Rotation.from_quat(quat).as_matrix()
+        matrix[:3, :3] = matrix_from_quaternion(quat)
     matrix[:3, 3] = [translation.x, translation.y, translation.z]
     return matrix
 
@@ -369,7 +368,7 @@ class Track:
         self.parent = parent
         self.times = np.array([s.time for s in samples])  # (T,)
         self.translations = np.array([s.matrix[:3, 3] for s in samples])  # (T, 3)
-        self.rotations = Rotation.from_matrix(np.array([s.matrix[:3, :3] for s in samples]))  # T
+        self.rotations = np.array([quaternion_from_matrix(s.matrix[:3, :3]) for s in samples])  # (T, 4)
 
     def at(self, t: float) -> np.ndarray | None:
         """4x4 at time t: linear in translation, slerp in rotation between the samples around t.
@@ -387,13 +386,11 @@ class Track:
             i = int(np.searchsorted(times, t, side="right"))  # times[i-1] <= t < times[i]
             i, a = i - 1, (t - times[i - 1]) / (times[i] - times[i - 1])
         matrix = np.eye(4)
-        r0 = self.rotations[i]
         if a > 0:
-            step = (r0.inv() * self.rotations[i + 1]).as_rotvec()
-            matrix[:3, :3] = (r0 * Rotation.from_rotvec(a * step)).as_matrix()
+            matrix[:3, :3] = matrix_from_quaternion(slerp(self.rotations[i], self.rotations[i + 1], a))
             matrix[:3, 3] = (1 - a) * self.translations[i] + a * self.translations[i + 1]
         else:
-            matrix[:3, :3] = r0.as_matrix()
+            matrix[:3, :3] = matrix_from_quaternion(self.rotations[i])
             matrix[:3, 3] = self.translations[i]
         return matrix
 

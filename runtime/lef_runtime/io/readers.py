@@ -31,7 +31,7 @@ def open_recording(path: str | Path, *, points_topic: str | None = None, pose_to
     (default: detected by schema); pose_file is a KITTI pose file for files and folders.
     Raises UnsupportedRecordingError, TopicNotFoundError, SideFileError or InputError.
     """
-    from . import folder_reader, mcap_reader  # imported on use: the MCAP reader pulls in scipy
+    from . import folder_reader, mcap_reader  # imported on use: the MCAP reader pulls in the mcap libraries
 
     path = Path(path)
     if not path.exists():
