@@ -19,13 +19,11 @@ import torch
 from lef_model.backend import TorchBackend
 from lef_model.model import LEF
 from lef_runtime import contract as c
-from lef_runtime.backend import session_options
+from lef_runtime.backend import RecordingBackend, session_options
 from lef_runtime.contract import ModelMetadata
-from lef_runtime.geometry import relative_pose
-from lef_runtime.voxelize import graph_inputs, voxelize
+from lef_runtime.stacking import detector_for
 from lef_sim.parity import output_differences
 from lef_sim.sim import simulate_sequence
-from lef_sim.stacking import stack_sweeps
 from onnxscript import optimizer
 
 from .seal import ExportError, seal
@@ -70,26 +68,13 @@ class _Graph(torch.nn.Module):
 
 
 def parity_frames(model: LEF, count: int, seed: int = PARITY_SEED) -> list[dict[str, np.ndarray]]:
-    """Graph inputs of `count` consecutive simulated frames, the state fed back by the torch model
-    (point stacking: each frame's sweep stacked with the ones before it, up to `stack_frames`)."""
-    cfg, grid = model.cfg, model.cfg.grid
-    backend = TorchBackend(model)
-    frames = simulate_sequence(seed, count).frames
-    state, prev, out = grid.empty_state(), None, []
-    for i, f in enumerate(frames):
-        points = f.points
-        if cfg.fusion == "early_to_early":
-            sweeps = frames[max(0, i + 1 - cfg.stack_frames):i + 1]
-            points = stack_sweeps([s.points for s in sweeps], [s.pose for s in sweeps],
-                                  [s.timestamp for s in sweeps])
-        inputs = graph_inputs(grid, voxelize(points, grid), state,
-                              None if prev is None else relative_pose(prev.pose, f.pose),
-                              0.0 if prev is None else f.timestamp - prev.timestamp)
-        out.append(inputs)
-        result = backend.step(inputs)
-        state = {inp: result[o] for o, inp in c.STATE_FEEDBACK.items()}
-        prev = f
-    return out
+    """Graph inputs of `count` consecutive simulated frames as the runtime's loop makes them on the torch
+    model, its state fed back (point stacking: each frame stacked with up to `stack_frames - 1` before it)."""
+    backend = RecordingBackend(TorchBackend(model))
+    detector = detector_for(backend, sweeps=model.cfg.stack_frames)
+    for frame in simulate_sequence(seed, count).frames:
+        detector.step(frame.points, frame.pose, frame.timestamp)
+    return backend.inputs
 
 
 def check_parity(model: LEF, onnx_path: str | Path, frames: list[dict[str, np.ndarray]],

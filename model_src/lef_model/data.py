@@ -7,9 +7,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from lef_runtime.contract import Grid
 from lef_runtime.geometry import relative_pose, transform_boxes
+from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_sim.sim import SimConfig, simulate_sequence
-from lef_sim.stacking import stack_sweeps
 
 from .config import ModelConfig
 

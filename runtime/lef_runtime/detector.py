@@ -331,10 +331,7 @@ class Detector:
         source = str(getattr(self.backend, "path", type(self.backend).__name__))
         if self.metadata.contract_version != CONTRACT_VERSION:
             raise ContractVersionError(self.metadata.contract_version, CONTRACT_VERSION, source)
-        if self.grid.point_features != POINT_FEATURES:
-            raise ModelLoadError(source, f"its points carry {self.grid.point_features} (a point-stacking "
-                                 f"variant); this loop runs history-state models only, whose points carry "
-                                 f"{POINT_FEATURES}")
+        self._check_point_features(source)
         self.thresholds = class_thresholds(self.metadata, score_threshold, class_score_thresholds)
         if nms_iou is not None and not 0.0 <= nms_iou <= 1.0:
             raise InputError("nms_iou", "None or an IoU in [0, 1]", repr(nms_iou))
@@ -351,6 +348,12 @@ class Detector:
         self._state = self._empty
         self._next_reset_reason = "first frame"  # the reason given when no frame came before
         keep_freed_memory()
+
+    def _check_point_features(self, source: str) -> None:
+        if self.grid.point_features != POINT_FEATURES:
+            raise ModelLoadError(source, f"its points carry {self.grid.point_features} (a point-stacking "
+                                 f"variant): run it with lef_runtime.StackingDetector; this loop runs "
+                                 f"history-state models, whose points carry {POINT_FEATURES}")
 
     @staticmethod
     def _zone(name: str, given: Sequence[float] | None, model: tuple[float, ...], size: int
@@ -392,14 +395,14 @@ class Detector:
         prepared = prepare_points(points, self.grid)
         pose, t = check_pose(pose), check_timestamp(timestamp)
         kept_points, ego_points = crop_box(prepared.points, self.ego_point_crop)
-        pillars = voxelize(kept_points, self.grid)
         previous = self._state
         if previous.timestamp is None:
             reason, prev_from_cur, dt = self._next_reset_reason, np.eye(4), 0.0
         else:
             reason, prev_from_cur, dt = frame_alignment(previous.pose, previous.timestamp, pose, t,
                                                         **self.limits)
-        inputs = graph_inputs(self.grid, pillars, None if reason else previous.history, prev_from_cur, dt)
+        pillars = voxelize(self._graph_points(kept_points, pose, t, reason), self.grid)
+        inputs = graph_inputs(self.grid, pillars, self._fed_history(previous, reason), prev_from_cur, dt)
         voxelized = perf_counter()
         outputs = self.backend.step(inputs)
         graph_done = perf_counter()
@@ -430,6 +433,15 @@ class Detector:
                                self.grid, int(outputs[DIFFUSION_OVERFLOW][0])))
         return Detections(boxes=boxes, scores=scores, labels=labels, class_names=self.grid.class_names,
                           diagnostics=diagnostics)
+
+    def _graph_points(self, points: np.ndarray, pose: np.ndarray | None, t: float, reset: str | None
+                      ) -> np.ndarray:
+        """The points this frame's graph voxelizes: the frame's own (a stacking loop adds its past sweeps)."""
+        return points
+
+    def _fed_history(self, previous: DetectorState, reset: str | None) -> dict[str, np.ndarray] | None:
+        """The history inputs of this frame: the previous frame's state, or none after a reset."""
+        return None if reset else previous.history
 
     def _check_outputs(self, outputs: dict[str, np.ndarray]) -> None:
         """GraphSpecError unless the backend returned every contract output in its shape and dtype."""

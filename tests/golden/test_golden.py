@@ -51,8 +51,10 @@ def test_fixture_files_match_the_manifest_hashes(pillars):
 
 
 def test_onnxruntime_reproduces_the_reference_frame_by_frame(fixture, pillars):
-    """onnxruntime on each frame's recorded inputs gives the recorded PyTorch outputs."""
-    backend = OnnxBackend(MODEL)
+    """onnxruntime on each frame's recorded inputs gives the recorded PyTorch outputs. On one thread, as the
+    sequence test below runs and says why: on two, a near-tie can flip with the order of the diffusion's
+    sums (it did once, on a loaded machine)."""
+    backend = OnnxBackend(MODEL, threads=1)
     for i, (inputs, want) in enumerate(zip(fixture["inputs"], fixture["outputs"], strict=True)):
         got = backend.step({**pillars[i], **inputs})
         _compare(got, want, MANIFEST["tolerances"]["onnxruntime"], f"frame {i}")

@@ -335,9 +335,9 @@ def test_diagnostics_time_each_stage_and_serialise_to_json(recorder):
 
 
 def test_point_stacking_model_is_refused_at_construction(tmp_path):
-    """A model whose points carry a time lag (F = 5) is refused: this loop runs history-state models only."""
+    """A model whose points carry a time lag (F = 5) is refused, naming the loop that runs it."""
     stacked = Grid(**{**TINY_GRID.to_dict(), "point_features": STACKED_POINT_FEATURES})
-    with pytest.raises(ModelLoadError, match="history-state models only"):
+    with pytest.raises(ModelLoadError, match="run it with lef_runtime.StackingDetector"):
         Detector(write_model(tmp_path / "stacked.onnx", stacked))
 
 

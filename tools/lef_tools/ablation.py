@@ -29,15 +29,12 @@ from lef_model.backend import TorchBackend
 from lef_model.checkpoint import load_checkpoint
 from lef_model.config import ModelConfig, default_config, variant_config
 from lef_model.train import StepCallback, TrainConfig, train
-from lef_runtime import contract as c
-from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
-from lef_runtime.voxelize import graph_inputs, voxelize
+from lef_runtime.stacking import StackingDetector, detector_for
 from lef_sim.evaluation import check_seeds, ground_truth_of, run_sequence
 from lef_sim.metrics import SPEED_BUCKETS, evaluate
 from lef_sim.progress import Progress, quiet
 from lef_sim.sim import simulate_sequence
-from lef_sim.stacking import stack_sweeps
 
 SCORE_THRESHOLD = 0.05  # every run is scored on its detections above this (as `lef eval --score-threshold`)
 COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens")
@@ -94,17 +91,13 @@ def train_run(plan: dict, run: dict, seed: int, out_dir: Path, on_step: StepCall
     return train(train_config(plan, run, seed), run_folder(out_dir, run, seed), on_step=on_step)
 
 
-def _predictions(out: dict[str, np.ndarray], threshold: float) -> dict:
-    keep = out[c.BOX_VALID].astype(bool) & (out[c.SCORES] >= threshold)
-    return {"boxes": out[c.BOXES][keep], "labels": out[c.LABELS][keep], "scores": out[c.SCORES][keep]}
-
-
 def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history: int | None = None,
                         stride: int = 1, start: int = 0, lenient_iou: list[float] | None = None,
                         progress: Progress = quiet) -> dict:
-    """Score a checkpoint on the validation sequences.
+    """Score a checkpoint on the validation sequences, through the runtime's loops (`Detector`,
+    `StackingDetector`) on the PyTorch model, at SCORE_THRESHOLD and without NMS, as the tables ran.
 
-    history None: the recurrent loop over whole sequences (stacking: its trained number of frames).
+    history None: the loop over whole sequences (stacking: its trained number of frames).
     history h: frame t is scored after exactly h earlier frames: LEF runs t-h..t from an empty state,
     stacking stacks t-h..t, single frame ignores it. Scored frames: start, start + stride, ...
     Returns {"results": metrics.evaluate(...), "lenient": the same at `lenient_iou` (or None),
@@ -112,37 +105,34 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
     """
     model, _ = load_checkpoint(checkpoint)
     cfg = model.cfg
-    backend = TorchBackend(model)
-    stacking = cfg.fusion == "early_to_early"
-    # no NMS, as the ablation tables ran
-    detector = None if stacking else Detector(backend, score_threshold=SCORE_THRESHOLD, nms_iou=None)
+    options = {"score_threshold": SCORE_THRESHOLD, "nms_iou": None}
+    if cfg.fusion == "early_to_early" and history is not None and start < history:
+        raise ValueError(f"history {history}: the scored frames start at {start}, before {history} "
+                         "earlier frames exist")
+    sweeps = cfg.stack_frames if history is None else history + 1
+    detector = detector_for(TorchBackend(model), sweeps=sweeps, **options)
     gts, preds, tokens = [], [], []
     began = time.monotonic()
     for seed in progress(seeds, f"eval {checkpoint.parent.name} h={history}", len(seeds), "seq"):
-        if history is None and not stacking:  # the deployed loop over the whole sequence
+        run = None
+        if history is None or isinstance(detector, StackingDetector):
+            # the whole sequence in one loop; stacking at t >= h holds exactly the h sweeps before t
             run = run_sequence(detector, seed, frames)
-            gts += run.ground_truth
-            preds += run.predictions
-            tokens += [d.history_size for d in run.diagnostics]
-            continue
-        sequence = simulate_sequence(seed, frames).frames
-        for t in range(start, frames, stride) if history is not None else range(frames):
+        scored = range(frames) if history is None else range(start, frames, stride)
+        sequence = None if run is not None else simulate_sequence(seed, frames).frames
+        for t in scored:
+            if run is not None:
+                gts.append(run.ground_truth[t])
+                preds.append(run.predictions[t])
+                tokens.append(run.diagnostics[t].history_size)
+                continue
+            detector.reset()
+            for earlier in sequence[max(t - history, 0):t]:
+                detector.step(earlier.points, earlier.pose, earlier.timestamp)
             frame = sequence[t]
-            h = cfg.stack_frames - 1 if history is None else history
-            if stacking:
-                picks = sequence[max(t - h, 0):t + 1]
-                stacked = stack_sweeps([f.points for f in picks], [f.pose for f in picks],
-                                       [f.timestamp for f in picks])
-                inputs = graph_inputs(cfg.grid, voxelize(stacked, cfg.grid))
-                preds.append(_predictions(backend.step(inputs), SCORE_THRESHOLD))
-                tokens.append(0)
-            else:
-                detector.reset()
-                for earlier in sequence[max(t - h, 0):t]:
-                    detector.step(earlier.points, earlier.pose, earlier.timestamp)
-                det = detector.step(frame.points, frame.pose, frame.timestamp)
-                preds.append({"boxes": det.boxes, "labels": det.labels, "scores": det.scores})
-                tokens.append(det.diagnostics.history_size)
+            det = detector.step(frame.points, frame.pose, frame.timestamp)
+            preds.append({"boxes": det.boxes, "labels": det.labels, "scores": det.scores})
+            tokens.append(det.diagnostics.history_size)
             gts.append(ground_truth_of(frame, cfg.grid))
     lenient = evaluate(gts, preds, iou_thresholds=tuple(lenient_iou)) if lenient_iou else None
     return {"results": evaluate(gts, preds), "lenient": lenient, "history_tokens": float(np.mean(tokens)),

@@ -37,10 +37,10 @@ from lef_runtime import contract as c
 from lef_runtime.backend import OnnxBackend, RecordingBackend, session_options
 from lef_runtime.detector import BUNDLED_MODEL, Detector
 from lef_runtime.errors import InputError, LefError
+from lef_runtime.stacking import stack_sweeps
 from lef_runtime.voxelize import graph_inputs, voxelize
 from lef_sim.progress import Say, silent
 from lef_sim.sim import SimConfig, iter_sequence
-from lef_sim.stacking import stack_sweeps
 from lef_sim.timing import RawFrame, loop_stats, stage_percentiles
 
 from .compare import compare_graphs, format_compare, recording_frames
