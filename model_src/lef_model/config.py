@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass, field, replace
 
 from lef_runtime.contract import STACKED_POINT_FEATURES, Grid
 
+from .options import choice, counts, flag, number, odd_or_zero, option
+
 FUSIONS = ("late_to_early", "none", "early_to_early", "late_to_late")
 ATTENTIONS = ("self", "cross", "mix")
 
@@ -21,14 +23,21 @@ HEADINGS = ("axis", "sincos")
 @dataclass(frozen=True)
 class ModelConfig:
     grid: Grid = field(default_factory=Grid)  # BEV grid and graph capacities (the ONNX contract)
-    fusion: str = "late_to_early"  # one of FUSIONS: LEF, single frame, point stacking, late-to-late
-    attention: str = "self"  # fusion window attention: self, cross (keys = history) or mix (both)
+    fusion: str = option("late_to_early", parse=choice(FUSIONS),
+                         help="temporal fusion: late_to_early (LEF), none (single frame), early_to_early "
+                         "(point stacking), late_to_late")
+    attention: str = option("self", parse=choice(ATTENTIONS),
+                            help="the fusion's window attention keys: self, cross (the history) or mix "
+                            "(both)")
     stack_frames: int = 3  # early_to_early only: frames stacked (the current one included)
     d_model: int = 64  # token width d; the history state carries d-wide features
     heads: int = 4  # attention heads
     window: int = 10  # window edge in cells at every stride (paper: 10 x 10)
     set_size: int = 16  # tokens per attention set; a window of n tokens splits into ceil(n / set_size) sets
-    stage_blocks: tuple[int, ...] = (0, 2, 1, 1)  # blocks (regular + shifted layer) at strides 1, 2, 4, 8
+    stage_blocks: tuple[int, ...] = option((0, 2, 1, 1), parse=counts(4, low=0), metavar="N,N,N,N",
+                                           help="window attention blocks (a regular and a shifted layer "
+                                           "each) at strides 1, 2, 4 and 8; with --init, the blocks the "
+                                           "checkpoint has start from its weights")
     coarse_capacity: tuple[int, ...] = (4096, 2048, 1024)  # token capacity of each coarser stride
     ffn_ratio: int = 2  # transformer MLP hidden width = ffn_ratio * d_model
     pfn_dim: int = 32  # pillar feature net width
@@ -41,14 +50,20 @@ class ModelConfig:
     # Voxel diffusion (SWFormer): each of the `diffusion_seeds` most confident foreground tokens spawns
     # the empty cells of its k x k neighbourhood (k = diffusion_kernel, 0 = off), at most
     # `diffusion_capacity` of them, so that object centres have a token before the head runs.
-    diffusion_kernel: int = 9
+    diffusion_kernel: int = option(9, parse=odd_or_zero, metavar="K",
+                                   help="the voxel diffusion's K x K neighbourhood for the stride-1 head "
+                                   "(odd K; 0: no diffusion)")
     diffusion_seeds: int = 1024
     diffusion_capacity: int = 4096
-    diffusion_layers: int = 2  # window attention layers over the seeds and new cells: regular + shifted, or 1
+    diffusion_layers: int = option(2, parse=number(int, 1, 2),
+                                   help="window attention layers of the diffusion block over the seeds and "
+                                   "new cells: 2 (regular and shifted) or 1 (the regular partition alone)")
     # beyond each seed's own 3 x 3, only the cells of even row and column of the grid: the same +-4-cell
     # reach, a quarter of the far cells (the union over neighbouring seeds stays a lattice); every cell is
     # at most one row and one column from a new or occupied one
-    diffusion_sparse: bool = False
+    diffusion_sparse: bool = option(False, parse=flag,
+                                    help="beyond each seed's own 3 x 3, the diffusion spawns only cells of "
+                                    "even row and column (the same reach, a quarter of the far cells)")
     # IoU-aware score (AFDetV2): score = heat^(1 - a) * iou^a with a per class; () = no IoU head.
     iou_alpha: tuple[float, ...] = (0.5, 0.5, 0.5)
     # Every window attention layer also tells each token where the keys its heads attend to lie (their
@@ -57,13 +72,18 @@ class ModelConfig:
     attention_geometry: bool = True
     # A dense depthwise k x k convolution over the stride-4 tokens after their attention blocks
     # (backbone.LocalConv; 0 = off): fixed spatial taps, so each token sees the outline's shape around it.
-    local_conv: int = 0
+    local_conv: int = option(0, parse=odd_or_zero, metavar="K",
+                             help="a dense depthwise K x K convolution over the stride-4 tokens (odd K; 0: "
+                             "none); with --init it starts as the identity")
     # How the box head regresses the heading θ. "axis": sin 2θ, cos 2θ (the box's axis, the same for θ and
     # θ + 180°) and a direction logit (which end of the axis is the front). "sincos": sin θ, cos θ, the
     # first models' encoding; where the front cannot be told from the back, the smooth-L1 optimum of a
     # target that is (sin θ, cos θ) half the time and its negation the other half is any point of a box
     # about the origin, so the loss no longer fixes the axis and oblique boxes fall onto the grid's axes.
-    heading: str = "axis"
+    heading: str = option("axis", parse=choice(HEADINGS),
+                          help="the box head's heading: axis (sin 2θ, cos 2θ and a direction logit) or "
+                          "sincos (sin θ, cos θ, the first models'); with --init from a sincos model, the "
+                          "direction head starts fresh")
     # Refit each of the best-scoring vehicle boxes' heading and centre to the points of the foreground
     # pillars around it, inside the graph (refine.py; no weights, so any trained model can turn it on).
     refine: bool = True
@@ -76,10 +96,16 @@ class ModelConfig:
     # near the foreground tokens of their own. 2: on every cell of the stride-2 grid (dense_head.py), after
     # `dense_blocks` depthwise `dense_kernel` x `dense_kernel` residual convolutions; no diffusion, no cut.
     # The foreground segmentation and the next state stay on the stride-1 tokens either way.
-    head_stride: int = 1
-    dense_blocks: int = 2
+    head_stride: int = option(1, parse=number(int, 1, 2),
+                              help="where the box head runs: 1, the stride-1 tokens with the voxel "
+                              "diffusion; 2, every cell of the stride-2 grid after --dense-blocks "
+                              "convolutions (no diffusion: --diffusion-kernel 0 unless given)")
+    dense_blocks: int = option(2, parse=number(int, 1),
+                               help="depthwise 5 x 5 residual blocks of the stride-2 head")
     dense_kernel: int = 5
-    dense_pool: str = "mean"  # how a stride-2 cell joins its children: "mean" or "concat" (dense_head.py)
+    dense_pool: str = option("mean", parse=choice(("mean", "concat")),
+                             help="how a stride-2 cell of that head joins its 4 stride-1 children: their "
+                             "mean or a linear layer of the four side by side (dense_head.py)")
 
     def __post_init__(self) -> None:
         if self.fusion not in FUSIONS:

@@ -8,7 +8,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,104 +16,18 @@ import torch
 import torch.distributed as dist
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
-from lef_sim.sim_config import SENSOR_PRESETS, WORLDS, SimConfig, sensor_preset
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ModelConfig
-from .data import SequenceSampler, crop_grid, fixed_history, frame_drop
+from .data import SequenceSampler, fixed_history, frame_drop
 from .dense_head import head_grid
 from .losses import detection_loss
 from .model import LEF
 from .targets import build_targets
+from .train_config import TrainConfig
 
 TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; validation uses seeds below it
-TARGETS = ("round", "long")  # TrainConfig.targets
 LENGTH_SIGMA_DIVISOR = 12.0  # "long" targets: the heatmap's sigma along a box is at least its length / 12
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    model: ModelConfig = field(default_factory=ModelConfig)
-    steps: int = 2400  # schedule length: the optimiser steps of the warm-up and the cosine decay
-    accumulate: int = 2  # samples per optimiser step (per process)
-    lr: float = 2e-3  # peak learning rate
-    weight_decay: float = 0.01
-    warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
-    max_history: int = 2  # FrameDrop: each sample unrolls 0..max_history earlier frames
-    history_window: int = 5  # ... drawn from this many frames before the target
-    frame_drop: bool = True  # off (an ablation): always the max_history frames right before the target
-    crop: float = 25.6  # half-size (m) of the square crop trained on; its centre is drawn in the full grid
-    crop_pillars: int = 8192  # crop capacities (the deployed grid keeps the model config's)
-    crop_history: int = 1024
-    crop_coarse: tuple[int, ...] = (4096, 2048, 1024)
-    frames_per_sequence: int = 30  # frames simulated per training sequence
-    samples_per_sequence: int = 12  # samples drawn from one sequence before the next is simulated
-    seed: int = 0  # offsets the training sequence seeds and the sampling RNG
-    threads: int = 2  # torch intra-op threads per process
-    device: str = "cpu"  # "cuda": the model, its inputs and the losses on the GPU (targets built on the CPU)
-    checkpoint_every: int = 50  # optimiser steps between checkpoints
-    time_budget_min: float = 0.0  # stop early (with a checkpoint) after this many minutes; 0 = no limit
-    stop_step: int = 0  # stop (with a checkpoint) after this step, on the schedule of `steps`; 0 = off
-    # each training sequence's LiDAR, drawn from these sim_config.SENSOR_PRESETS; () = the simulator's own
-    sensors: tuple[str, ...] = ()
-    parked_rows: float = 0.0  # SimConfig.parked_row_share of every training sequence (0: the validation's)
-    world: str = "validation"  # the named world (sim_config.WORLDS) of every training sequence: its clutter
-    # a checkpoint whose weights start a new run (not a resumed one), matched by name (LEF from the
-    # single-frame model: the fusion stage stays fresh and starts as the identity); "" = random
-    init: str = ""
-    corner_weight: float = 1.0  # the corner loss's weight (0: the loss before the shipped fine-tune)
-    # "long": a crop keeps the boxes it cuts (their visible part is foreground, with no heatmap peak)
-    # and the heatmap is stretched along long boxes (targets.build_targets); "round": only the boxes
-    # whose centre the crop holds, round heatmaps (the targets before the third fine-tune)
-    targets: str = "long"
-    # each sample's crop is turned by a yaw drawn uniformly in +-rotate degrees about its centre (the
-    # simulated vehicles mostly point along the ego's axis: without it the network learnt only those)
-    rotate: float = 180.0
-    # the share of crops turned; the rest keep the ego's axis, where most vehicles point (1: all turned)
-    rotate_share: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.rotate <= 180.0:
-            raise InputError("rotate", "degrees in [0, 180]", repr(self.rotate))
-        if not 0.0 <= self.rotate_share <= 1.0:
-            raise InputError("rotate_share", "a share in [0, 1]", repr(self.rotate_share))
-        if not 0.0 <= self.parked_rows <= 1.0:
-            raise InputError("parked_rows", "a share in [0, 1]", repr(self.parked_rows))
-        if self.targets not in TARGETS:
-            raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
-        if self.world not in WORLDS:
-            raise InputError("world", f"one of {sorted(WORLDS)}", repr(self.world))
-        unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
-        if unknown:
-            raise InputError("sensors", f"names from {sorted(SENSOR_PRESETS)}", ", ".join(unknown))
-
-    @classmethod
-    def from_dict(cls, values: dict) -> TrainConfig:
-        values = dict(values)
-        values["model"] = ModelConfig.from_dict(values["model"])
-        values["crop_coarse"] = tuple(values["crop_coarse"])
-        values["sensors"] = tuple(values.get("sensors", ()))
-        values.setdefault("targets", "round")  # a run from before TrainConfig.targets
-        values.setdefault("rotate", 0.0)  # ... and before TrainConfig.rotate
-        values.setdefault("rotate_share", 1.0)  # ... and before TrainConfig.rotate_share
-        values.setdefault("world", "validation")  # ... and before TrainConfig.world
-        return cls(**values)
-
-    def sequence_sim(self, seq_seed: int) -> SimConfig | None:
-        """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
-        or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper, in
-        the named `world`."""
-        clutter = WORLDS[self.world]
-        if not self.sensors:
-            return (SimConfig(parked_row_share=self.parked_rows, clutter=clutter)
-                    if self.parked_rows or clutter.any else None)
-        pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
-        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows, clutter=clutter)
-
-    def crop_model(self) -> ModelConfig:
-        """The model config trained on: the deployed one on the crop grid."""
-        grid = crop_grid(self.model.grid, self.crop, self.crop_pillars, self.crop_history)
-        return replace(self.model, grid=grid, coarse_capacity=self.crop_coarse)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:

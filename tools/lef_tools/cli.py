@@ -10,38 +10,24 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from lef_model import options
 from lef_runtime.errors import InputError, LefError
 from lef_runtime.postprocess import NMS_IOU
 from lef_sim.progress import bars, to_stderr
 from lef_sim.sim_config import SENSOR_PRESETS, WORLDS
+
+from .config_options import add_config_options, argparse_type, given
 
 FAILED, INCOMPLETE = 1, 3  # exit codes (0: done; 2: a usage error, which argparse reports and exits with)
 
 
 def _number(kind: type, low: float | None = None, high: float | None = None, *, low_open: bool = False):
     """An argparse type: a `kind` number in [low, high] ((low, high] with low_open), named in the error."""
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
-                                             f"got {text!r}") from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        below = low is not None and (value <= low if low_open else value < low)
-        if below or (high is not None and value > high):
-            lo = "" if low is None else f"{'>' if low_open else '>='} {low:g}"
-            hi = "" if high is None else f"<= {high:g}"
-            raise argparse.ArgumentTypeError(f"expected a value {' and '.join(x for x in (lo, hi) if x)}, "
-                                             f"got {text}")
-        return value
-    parse.__name__ = kind.__name__  # argparse names the type in its message
-    return parse
+    return argparse_type(options.number(kind, low, high, low_open=low_open))
 
 
 COUNT = _number(int, 1)  # frames, steps, threads: at least one
@@ -77,78 +63,14 @@ def _add_output(p: argparse.ArgumentParser, help: str, *, folder: bool = False, 
 
 
 def _add_train(p: argparse.ArgumentParser) -> None:
+    from lef_model.config import ModelConfig
+    from lef_model.train_config import TrainConfig
+
     _add_output(p, "the run folder: last.pt, log.jsonl, train_config.json (resumes if present)", folder=True,
                 required=True)
-    p.add_argument("--fusion", default="late_to_early",
-                   choices=["late_to_early", "none", "early_to_early", "late_to_late"],
-                   help="temporal fusion: late_to_early (LEF, default), none (single frame), early_to_early "
-                   "(point stacking), late_to_late")
-    p.add_argument("--attention", default="self", choices=["self", "cross", "mix"],
-                   help="the fusion's window attention keys: self, cross (history) or mix (default self)")
-    p.add_argument("--local-conv", type=_odd_kernel, default=0, metavar="K",
-                   help="a dense depthwise K x K convolution over the stride-4 tokens (odd K; default 0: "
-                   "none); with --init it starts as the identity")
-    p.add_argument("--heading", default="axis", choices=["axis", "sincos"],
-                   help="the box head's heading: axis (sin 2θ, cos 2θ and a direction logit; default) or "
-                   "sincos (sin θ, cos θ, the first models'); with --init from a sincos model, the direction "
-                   "head starts fresh")
-    p.add_argument("--head-stride", type=int, default=1, choices=[1, 2],
-                   help="where the box head runs: 1, the stride-1 tokens with the voxel diffusion (default); "
-                   "2, every cell of the stride-2 grid after --dense-blocks convolutions (no diffusion)")
-    p.add_argument("--dense-blocks", type=COUNT, default=2,
-                   help="depthwise 5 x 5 residual blocks of the stride-2 head (default 2)")
-    p.add_argument("--dense-pool", default="mean", choices=["mean", "concat"],
-                   help="how a stride-2 cell of that head joins its 4 stride-1 children: their mean "
-                   "(default) or a linear layer of the four side by side")
-    p.add_argument("--diffusion-kernel", type=_odd_kernel, default=None, metavar="K",
-                   help="the voxel diffusion's K x K neighbourhood for the stride-1 head (odd K; 0: no "
-                   "diffusion; default: ModelConfig's 9)")
-    p.add_argument("--diffusion-sparse", action="store_true",
-                   help="beyond each seed's own 3 x 3, the diffusion spawns only cells of even row and "
-                   "column (the same reach, a quarter of the far cells)")
-    p.add_argument("--diffusion-layers", type=int, default=None, choices=[1, 2],
-                   help="window attention layers of the diffusion block: 2 (ModelConfig's, regular and "
-                   "shifted) or 1 (the regular partition alone)")
-    p.add_argument("--stage-blocks", type=_counts(4, low=0), default=None, metavar="N,N,N,N",
-                   help="window attention blocks at strides 1, 2, 4 and 8 (default: ModelConfig's 0,2,1,1); "
-                   "with --init, the blocks the checkpoint has start from its weights")
-    p.add_argument("--steps", type=COUNT, default=None, help="optimiser steps (default: TrainConfig.steps)")
-    p.add_argument("--stop-step", type=COUNT, default=None,
-                   help="stop with a checkpoint after this step; the learning-rate schedule stays that of "
-                   "--steps (the shipped models: --stop-step 2000 of 2400)")
-    p.add_argument("--time-budget-min", type=_number(float, 0.0), default=0.0,
-                   help="stop with a checkpoint after this many minutes (0: run all steps)")
-    p.add_argument("--seed", type=SEED, default=0,
-                   help="offsets the training sequences and sampling (default 0)")
-    p.add_argument("--threads", type=COUNT, default=2, help="torch threads per process")
     p.add_argument("--no-resume", action="store_true", help="refuse to continue an existing run folder")
-    p.add_argument("--init", default="", metavar="CHECKPOINT",
-                   help="start a new run from this checkpoint's weights, matched by name; another width "
-                   "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
-                   "identity). A run folder that resumes ignores it")
-    p.add_argument("--lr", type=_number(float, 0.0, low_open=True), default=None,
-                   help="peak learning rate of the warm-up and cosine schedule (default 2e-3)")
-    p.add_argument("--corner-weight", type=_number(float, 0.0), default=1.0,
-                   help="weight of the corner loss on the decoded box (default 1; 0 leaves it out)")
-    p.add_argument("--targets", default="long", choices=["long", "round"],
-                   help="long (default): a training crop keeps the boxes it cuts, and the heatmap is "
-                   "stretched along buses and trucks; round: the targets before (centre-in-crop boxes, "
-                   "round heatmaps)")
-    p.add_argument("--rotate", type=_number(float, 0.0, 180.0), default=180.0,
-                   help="turn each training crop by a yaw drawn in +-this many degrees (default 180; 0: "
-                   "no turn, the runs before it)")
-    p.add_argument("--rotate-share", type=_number(float, 0.0, 1.0), default=1.0,
-                   help="the share of training crops turned (default 1); the others keep the ego's axis, "
-                   "along which most vehicles point")
-    p.add_argument("--device", default="cpu", help="torch device: cpu (default) or cuda")
-    p.add_argument("--sensors", type=_sensor_names, default=(),
-                   help="draw each training sequence's LiDAR from these presets, e.g. hdl64e,vlp32c; a name "
-                   "given twice is drawn twice as often "
-                   f"(of {', '.join(sorted(SENSOR_PRESETS))}; default: sim64, the simulator's own sensor)")
-    p.add_argument("--parked-rows", type=_number(float, 0.0, 1.0), default=0.0,
-                   help="the share of kerbs in the training world lined with parked cars bumper to bumper, "
-                   "as on city streets (default 0: the validation world's scattered parking)")
-    _add_world(p, "the world every training sequence is drawn in")
+    add_config_options(p.add_argument_group("the model (ModelConfig)"), ModelConfig)
+    add_config_options(p.add_argument_group("the training (TrainConfig)"), TrainConfig)
 
 
 def _add_world(p: argparse.ArgumentParser, what: str, default: str = "validation") -> None:
@@ -161,16 +83,7 @@ def _add_world(p: argparse.ArgumentParser, what: str, default: str = "validation
 
 def _counts(n: int, low: int = 1) -> Callable[[str], tuple[int, ...]]:
     """A parser of n comma-separated integers >= low."""
-    def parse(text: str) -> tuple[int, ...]:
-        try:
-            counts = tuple(int(part) for part in text.split(","))
-        except ValueError:
-            counts = ()
-        if len(counts) != n or min(counts) < low:
-            raise argparse.ArgumentTypeError(f"expected {n} comma-separated integers >= {low}, got {text!r}")
-        return counts
-
-    return parse
+    return argparse_type(options.counts(n, low))
 
 
 def _zone(n: int) -> Callable[[str], tuple[float, ...]]:
@@ -192,66 +105,22 @@ def _zone(n: int) -> Callable[[str], tuple[float, ...]]:
     return parse
 
 
-def _odd_kernel(text: str) -> int:
-    """An argparse type: 0 or an odd kernel size."""
-    try:
-        k = int(text)
-    except ValueError:
-        k = -1
-    if k < 0 or (k and k % 2 == 0):
-        raise argparse.ArgumentTypeError(f"expected 0 or an odd kernel size such as 5, got {text!r}")
-    return k
-
-
-def _world(text: str) -> str:
-    """An argparse type: a named world of sim_config.WORLDS."""
-    if text not in WORLDS:
-        raise argparse.ArgumentTypeError(f"expected one of {', '.join(sorted(WORLDS))}, got {text!r}")
-    return text
-
-
-def _sensor_names(text: str) -> tuple[str, ...]:
-    """An argparse type: comma-separated sensor preset names."""
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in SENSOR_PRESETS]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(f"expected preset names from {', '.join(sorted(SENSOR_PRESETS))}, "
-                                         f"got {text!r}")
-    return names
+_world = argparse_type(options.choice(sorted(WORLDS)))  # a named world of sim_config.WORLDS
 
 
 def _run_train(args: argparse.Namespace) -> int:
     _train_extra("train")
-    from dataclasses import replace
-
-    from lef_model.config import variant_config
+    from lef_model.config import ModelConfig, variant_config
     from lef_model.train import TrainConfig, train
 
-    shape = {"head_stride": 2, "dense_blocks": args.dense_blocks, "dense_pool": args.dense_pool,
-             "diffusion_kernel": 0} \
-        if args.head_stride == 2 else {}
-    if args.stage_blocks is not None:
-        shape["stage_blocks"] = args.stage_blocks
-    if args.diffusion_kernel is not None:
-        shape["diffusion_kernel"] = args.diffusion_kernel
-    if args.diffusion_layers is not None:
-        shape["diffusion_layers"] = args.diffusion_layers
-    if args.diffusion_sparse:
-        shape["diffusion_sparse"] = True
-    cfg = TrainConfig(model=variant_config(args.fusion, attention=args.attention,
-                                           local_conv=args.local_conv, heading=args.heading, **shape),
-                      seed=args.seed,
-                      threads=args.threads, time_budget_min=args.time_budget_min, device=args.device,
-                      sensors=args.sensors, parked_rows=args.parked_rows, world=args.world, init=args.init,
-                      corner_weight=args.corner_weight,
-                      targets=args.targets, rotate=args.rotate,
-                      rotate_share=args.rotate_share)
-    if args.steps is not None:
-        cfg = replace(cfg, steps=args.steps)
-    if args.stop_step is not None:
-        cfg = replace(cfg, stop_step=args.stop_step)
-    if args.lr is not None:
-        cfg = replace(cfg, lr=args.lr)
+    shape = given(args, ModelConfig)
+    fusion = shape.pop("fusion", "late_to_early")
+    if shape.get("head_stride") == 2:
+        shape.setdefault("diffusion_kernel", 0)  # the stride-2 head has no diffusion
+    try:
+        cfg = TrainConfig(model=variant_config(fusion, **shape), **given(args, TrainConfig))
+    except ValueError as error:  # options that do not fit together (InputError is one)
+        raise LefError(f"the options do not make a model and a training: {error}") from error
     path = train(cfg, args.output, resume=not args.no_resume, on_step=_train_bar())
     print(f"checkpoint: {path}")
     return 0
