@@ -86,12 +86,23 @@ def test_detector_section_has_ordered_stage_percentiles_fps_memory_and_tokens(re
         assert 0 < p["p50"] <= p["p90"]
     assert d["latency_ms"]["graph"]["p50"] < d["latency_ms"]["total"]["p90"]
     assert d["fps"] > 0 and d["peak_rss_mib"] > 10 and d["pillars_per_frame"] > 0
-    tokens = d["history_tokens_per_step"]
-    assert 0 <= tokens <= SMALL_GRID.history_size  # the state's capacity K
-    ratio = d["pillars_per_history_token"]
-    assert ratio == pytest.approx(d["pillars_per_frame"] / tokens) if tokens else ratio is None
+    assert 0 <= d["history_tokens_per_step"] <= SMALL_GRID.history_size  # the state's capacity K
     assert [row["history"] for row in d["by_history"]] == list(HISTORIES)
     assert all(row["latency_ms"]["total"]["p50"] > 0 for row in d["by_history"])
+
+
+def test_history_tokens_and_pillars_per_token_are_what_the_state_carried(tmp_path):
+    """On a graph that keeps every occupied pillar's cell in its state (tests/tiny_model.py), the history
+    fills, so the tokens per step and the pillars per history token (how much less LEF carries than
+    stacking) are measured, not absent: the random weights of small.onnx never fill the history."""
+    from tiny_model import write_model
+
+    tiny = write_model(tmp_path / "tiny.onnx", SMALL_GRID)
+    d = run_bench(tiny, frames=3, warmup=1, histories=HISTORIES, sim_config=SMALL_SIM, checkpoint=None,
+                  isolate=False)["detector"]
+    tokens = d["history_tokens_per_step"]
+    assert 0 < tokens <= SMALL_GRID.history_size
+    assert d["pillars_per_history_token"] == pytest.approx(d["pillars_per_frame"] / tokens)
 
 
 def test_arithmetic_rate_is_graph_macs_over_graph_p50(report):
