@@ -304,17 +304,32 @@ def test_installed_lef_help_lists_every_subcommand():
         assert f"    {name} " in result.stdout
 
 
-def test_lef_card_prints_and_writes_the_model_card_tables(tmp_path, capsys):
-    """`lef card` turns two `lef eval -o` files into the card's tables; a file that is not one is exit 1."""
-    root = Path(__file__).resolve().parents[2] / "results"
+def test_lef_card_makes_the_card_from_its_sources_and_the_committed_card_is_current(tmp_path, capsys):
+    """`lef card` prints and writes the card with every section; its headline figures are those of the
+    evaluation files; the committed results/model_card.md is exactly what it makes from results/ now."""
+    import json
+
+    root = Path(__file__).resolve().parents[2]
     out = tmp_path / "card.md"
-    assert main(["card", "--lef", str(root / "eval_lef.json"), "--single", str(root / "eval_single.json"),
-                 "-o", str(out)]) == 0
+    assert main(["card", "--results", str(root / "results"), "-o", str(out)]) == 0
     text = out.read_text()
     assert capsys.readouterr().out.strip() == text.strip()
-    for needle in ("**By class**", "| vehicle |", "**By size**", "**By range**", "LEVEL_1 3D AP"):
-        assert needle in text
-    bogus = tmp_path / "bogus.json"
-    bogus.write_text("{}")
-    assert main(["card", "--lef", str(bogus), "--single", str(bogus)]) == 1
-    assert "written by `lef eval -o`" in capsys.readouterr().err
+    for heading in ("## The files", "## Accuracy on held-out simulated sequences", "## Real frames",
+                    "## Speed and memory", "## fp16 and int8", "## The accuracy guard", "## What we tried",
+                    "**By class**", "**By size**"):
+        assert heading in text, heading
+    lef = json.loads((root / "results" / "eval_lef.json").read_text())["results"]["classes"]
+    single = json.loads((root / "results" / "eval_single.json").read_text())["results"]["classes"]
+    a, b = lef["cyclist"]["LEVEL_1"]["ap_3d"], single["cyclist"]["LEVEL_1"]["ap_3d"]
+    assert f"| cyclist | {100 * a:.1f} | {100 * b:.1f} | {100 * (a - b):+.1f} |" in text
+    assert (root / "results" / "model_card.md").read_text() == text, \
+        "results/model_card.md is not what `lef card -o results/model_card.md` makes: regenerate it"
+    assert len(text.splitlines()) <= 250
+
+
+def test_lef_card_names_a_missing_source_and_the_command_that_writes_it(tmp_path, capsys):
+    (tmp_path / "eval_lef.json").write_text("{}")
+    assert main(["card", "--results", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "eval_single.json" in err and "lef eval --checkpoint model_src/lef_model/weights/lef_single.pt" \
+        in err

@@ -214,15 +214,16 @@ def _run_annotate(args: argparse.Namespace) -> int:
 
 
 def _add_card(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lef", required=True, help="`lef eval -o` results of the LEF model")
-    p.add_argument("--single", required=True, help="`lef eval -o` results of the single-frame model")
-    _add_output(p, "also write the Markdown tables to this file")
+    p.add_argument("--results", default="results",
+                   help="the folder of the files the card is made from (default results/; the card names "
+                   "each file and the command that writes it)")
+    _add_output(p, "also write the card to this file (results/model_card.md is the shipped one)")
 
 
 def _run_card(args: argparse.Namespace) -> int:
-    from .model_card import card_tables
+    from .model_card import model_card
 
-    text = card_tables(args.lef, args.single)
+    text = model_card(args.results)
     if args.output:
         Path(args.output).write_text(text)
     print(text)
@@ -635,7 +636,7 @@ COMMANDS: dict[str, tuple[str, Adder, Runner]] = {
              _add_ship, _run_ship),
     "annotate": ("write a `lef eval` summary into a model file's metadata (train extra)", _add_annotate,
                  _run_annotate),
-    "card": ("the model card's tables from the LEF and single-frame `lef eval -o` results", _add_card,
+    "card": ("the model card, made from the evaluations, the benchmark and the guard's record", _add_card,
              _run_card),
     "ablate": ("train and evaluate the paper's ablation variants from a plan (train extra)", _add_ablate,
                _run_ablate),
