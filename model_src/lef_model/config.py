@@ -45,7 +45,9 @@ class ModelConfig:
     min_box_score: float = 0.05  # boxes below this score are marked invalid inside the graph
     foreground_threshold: float = 0.3  # seg score a token needs to join the next history state
     calibration: bool = True  # inverse calibration of the history (off: the history stays in place)
-    window_fusion: bool = True  # the window attention layer of the fusion stage (off: the 2d -> d join only)
+    window_fusion: bool = option(True, parse=flag,
+                                 help="the window attention layer of the fusion stage (off: the history joins "
+                                 "each token of its own cell alone, 2d -> d)")
     center_sigma_min: float = 0.32  # metres: smallest Gaussian sigma of the centre heatmap target
     # Voxel diffusion (SWFormer): each of the `diffusion_seeds` most confident foreground tokens spawns
     # the empty cells of its k x k neighbourhood (k = diffusion_kernel, 0 = off), at most

@@ -32,12 +32,12 @@ def test_every_marked_field_is_an_option_with_its_help_and_default(capsys):
     text = " ".join(capsys.readouterr().out.split())
     for cls in (ModelConfig, TrainConfig):
         for f in marked_fields(cls):
-            switch = f.name.replace("_", "-")
+            switch = ("no-" if f.default is True else "") + f.name.replace("_", "-")
             assert f"--{switch}" in text, f.name
             assert " ".join(f.metadata["help"].split())[:40] in text, f.name
     assert "(default 2400)" in text and "(default 0,2,1,1)" in text and "(default off)" in text
     assert {f.name for f in marked_fields(ModelConfig)} | {f.name for f in marked_fields(TrainConfig)} == \
-        set(GIVEN) | {"diffusion_sparse"}
+        set(GIVEN) | {"diffusion_sparse", "window_fusion"}
 
 
 def test_options_not_given_leave_the_config_defaults():
@@ -47,9 +47,11 @@ def test_options_not_given_leave_the_config_defaults():
 
 def test_each_option_given_sets_its_field():
     args = train_args(*[part for name, value in GIVEN.items()
-                        for part in (f"--{name.replace('_', '-')}", value)], "--diffusion-sparse")
+                        for part in (f"--{name.replace('_', '-')}", value)], "--diffusion-sparse",
+                      "--no-window-fusion")
     model, training = given(args, ModelConfig), given(args, TrainConfig)
     assert model["stage_blocks"] == (0, 1, 1, 0) and model["diffusion_sparse"] is True
+    assert model.pop("window_fusion") is False
     assert training["sensors"] == ("hdl64e", "hdl64e", "vlp32c") and training["lr"] == 5e-4
     fusion = model.pop("fusion")
     cfg = TrainConfig(model=variant_config(fusion, **model), **training)
