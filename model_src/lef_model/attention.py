@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from .sparse import mask_rows, sinusoid, window_slots
+from .sparse import mask_rows, pick, sinusoid, take, window_slots
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,25 @@ class Partition:
     def gather(self, x: Tensor) -> Tensor:
         """Token rows (T, C) -> slot rows (n_sets * set_size, C)."""
         return torch.index_select(x, 0, self.picks)
+
+    def restrict(self, keep: Tensor) -> tuple[Partition, Tensor]:
+        """The sets where keep (n_sets,) holds, and one empty set after them (so that there is always
+        one), as a partition of their own tokens: token i of it is slot i. Returns it and the rows (m,) of
+        those tokens in the full token set (T, the full set's "no token", for the empty slots). A layer
+        run on the restricted partition gives its tokens what it gives them on the full one: attention
+        stays inside a set, and the rest is per token."""
+        g, t = self.set_size, self.slot.shape[0]
+        sel = torch.nonzero(keep)[:, 0]
+        rows = take(self.slot_token.reshape(-1, g), sel).reshape(-1)
+        rows = torch.cat([rows, rows.new_full((g,), t)])  # (m,) the empty set last
+        m = rows.shape[0]
+        own = pick(rows < t, torch.arange(m, device=rows.device), m)  # slot = token; empty: m
+        def sets(x: Tensor) -> Tensor:  # the slot rows of the kept sets, then the empty set's zeros
+            c = x.shape[1]
+            return torch.cat([take(x.reshape(-1, g, c), sel).reshape(-1, c), x.new_zeros(g, c)])
+
+        position, offset = sets(self.position), sets(self.offset)
+        return Partition(own, own, sel.shape[0] + 1, g, own.clamp(max=m - 1), position, offset), rows
 
 
 def partition(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: int, shift: int,

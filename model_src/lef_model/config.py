@@ -16,7 +16,7 @@ ATTENTIONS = ("self", "cross", "mix")
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
           "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1,
-          "diffusion_layers": 2, "diffusion_sparse": False}
+          "diffusion_layers": 2, "diffusion_sparse": False, "fusion_history_sets": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -45,9 +45,14 @@ class ModelConfig:
     min_box_score: float = 0.05  # boxes below this score are marked invalid inside the graph
     foreground_threshold: float = 0.3  # seg score a token needs to join the next history state
     calibration: bool = True  # inverse calibration of the history (off: the history stays in place)
+    # The fusion's window attention only on the attention sets that hold a history token (the others keep
+    # the join's output): the history reaches no other set, and the layer costs a fraction of its tokens.
+    fusion_history_sets: bool = option(False, parse=flag,
+                                       help="run the fusion's window attention only on the attention sets "
+                                       "that hold a history token (the rest keep the join's output)")
     window_fusion: bool = option(True, parse=flag,
-                                 help="the window attention layer of the fusion stage (off: the history joins "
-                                 "each token of its own cell alone, 2d -> d)")
+                                 help="the window attention layer of the fusion stage (off: the history "
+                                 "joins each token of its own cell alone, 2d -> d)")
     center_sigma_min: float = 0.32  # metres: smallest Gaussian sigma of the centre heatmap target
     # Voxel diffusion (SWFormer): each of the `diffusion_seeds` most confident foreground tokens spawns
     # the empty cells of its k x k neighbourhood (k = diffusion_kernel, 0 = off), at most

@@ -23,7 +23,7 @@ from .diffusion import Diffusion
 from .heads import Heads, next_state, top_boxes
 from .pillar_net import PillarFeatureNet
 from .refine import refine_boxes
-from .sparse import cell_ids, index_map, mask_rows
+from .sparse import cell_ids, index_map, mask_rows, pad_rows, take
 
 
 class FusionStage(nn.Module):
@@ -34,6 +34,7 @@ class FusionStage(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         d = cfg.d_model
+        self.history_sets = cfg.fusion_history_sets
         self.join = HistoryFusion(d, cfg.time_dim)
         cross = cfg.attention != "self" and cfg.window_fusion
         self.memory = nn.Linear(d + cfg.time_dim, d) if cross else None
@@ -54,7 +55,18 @@ class FusionStage(nn.Module):
         if self.memory is not None:
             h, _ = self.join.history_tokens(history, hist_index, dt)
             memory = self.memory(h)
-        return self.attention(fused, level.valid, level.partitions[0], memory, has)
+        part = level.partitions[0]
+        if not self.history_sets:
+            return self.attention(fused, level.valid, part, memory, has)
+        with_history = take(pad_rows(has[:, None].to(fused.dtype)), part.slot_token)[:, 0] > 0  # per slot
+        sub, rows = part.restrict(with_history.reshape(-1, part.set_size).any(dim=1))
+        x = take(pad_rows(fused), rows)  # (m, d): the empty slots read the zero row
+        valid = take(pad_rows(level.valid[:, None].to(fused.dtype)), rows)[:, 0] > 0
+        out = self.attention(x, valid, sub, None if memory is None else take(pad_rows(memory), rows),
+                             take(pad_rows(has[:, None].to(fused.dtype)), rows)[:, 0] > 0)
+        # each of the sets' tokens once; the empty slots add their zero rows to the extra row T, then dropped
+        change = fused.new_zeros(fused.shape[0] + 1, fused.shape[1]).index_add(0, rows, out - x)
+        return fused + change[:-1]
 
 
 class LEF(nn.Module):

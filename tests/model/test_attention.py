@@ -112,3 +112,33 @@ def test_with_geometry_a_layer_tells_a_row_of_tokens_from_a_column_without_it_ca
                 for cells in (row, column)]
         differ = not torch.allclose(outs[0].sort(dim=0).values, outs[1].sort(dim=0).values, atol=1e-5)
         assert differ == geometry
+
+
+@pytest.mark.parametrize("keys", ["self", "mix"])
+def test_a_layer_on_the_restricted_partition_gives_its_tokens_what_the_full_one_gives(keys):
+    """Partition.restrict keeps some sets (and adds an empty one): the layer run on their tokens alone
+    gives each of them exactly its output on the whole set, since attention stays inside a set."""
+    torch.manual_seed(1)
+    d, t = 16, 150
+    coords = torch.stack([torch.randint(0, 40, (t,)), torch.randint(0, 40, (t,))], dim=1)
+    coords = torch.unique(coords, dim=0)
+    t = coords.shape[0]
+    valid = torch.ones(t, dtype=torch.bool)
+    valid[-1] = False  # a sentinel, as the token sets have
+    x, memory = torch.randn(t, d), torch.randn(t, d)
+    has = torch.rand(t) < 0.1
+    layer = WindowAttentionLayer(d, 2, 2, keys=keys, geometry=True)
+    torch.nn.init.normal_(layer.geometry.weight)
+    part = partition(coords, valid, (40, 40), 10, 0, 8, d)
+    keep = torch.zeros(part.n_sets, dtype=torch.bool)
+    keep[::3] = True
+    sub, rows = part.restrict(keep)
+    assert sub.n_sets == int(keep.sum()) + 1 and rows.shape == (sub.n_sets * 8,)
+    full = layer(x, valid, part, memory, has)
+    padded = lambda a: torch.cat([a, a[:1] * 0])  # noqa: E731  (row t: the empty slots)
+    out = layer(padded(x)[rows], padded(valid)[rows], sub, padded(memory)[rows], padded(has)[rows])
+    real = rows < t
+    in_kept = part.slot_token.reshape(-1, 8)[keep].reshape(-1)
+    assert set(rows[real].tolist()) == set(in_kept[in_kept < t].tolist())  # every token of the kept sets
+    torch.testing.assert_close(out[real], full[rows[real]], atol=1e-5, rtol=1e-5)
+    assert (out[~real] == 0).all()

@@ -398,3 +398,33 @@ def test_an_old_config_reads_as_the_sincos_heading_and_the_axis_head_adds_only_t
     assert missing and all(k.startswith("heads.direction.") for k in missing)
     with pytest.raises(ValueError, match="heading"):
         small_config(heading="euler")
+
+
+def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history():
+    """With fusion_history_sets, every token that holds history (and every other token of its attention
+    set) gets the full fusion layer's output, and the tokens of the other sets keep the join's output."""
+    cfg = small_config()
+    full = _model(cfg)
+    restricted = LEF(replace(cfg, fusion_history_sets=True)).eval()
+    restricted.load_state_dict(full.state_dict())
+    rng = np.random.default_rng(5)
+    with torch.no_grad():
+        state = _state(full(frame_inputs(cfg, random_points(rng, 3000))))
+        state[c.HISTORY_VALID][:30] = True  # history in one corner of the grid (column 3, rows 0-29)
+        state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 3)], 1)
+        state[c.HISTORY_FEATURES][:30] = rng.normal(size=(30, cfg.d_model))
+        inputs = frame_inputs(cfg, random_points(rng, 3000), state, np.eye(4), 0.1)
+        seen = {}
+        for name, model in (("full", full), ("restricted", restricted)):
+            hooks = [model.fusion.register_forward_hook(lambda m, a, out, n=name: seen.__setitem__(n, out)),
+                     model.fusion.join.register_forward_hook(
+                         lambda m, a, out, n=name: seen.__setitem__(n + "_join", out))]
+            model(inputs)
+            for hook in hooks:
+                hook.remove()
+    joined, has = seen["restricted_join"]
+    assert has.sum() > 10  # the history reached tokens
+    as_full = (seen["restricted"] - seen["full"]).abs().amax(dim=1) < 1e-5
+    as_join = (seen["restricted"] - joined).abs().amax(dim=1) < 1e-6
+    assert as_full[has].all() and (as_full | as_join).all()
+    assert (~as_full).sum() > 0  # some sets hold no history, and the layer left them alone
