@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The real-time issue's candidate in training (docs/performance.md, "Smaller diffusions, timed and trained"):
 # the LEF with the 9 x 9 lattice diffusion (--diffusion-sparse) and one stride-2 attention block, from the
-# shipped weights, 2,500 steps at 5e-4 on new sequences (--seed 14), two threads: about 30 minutes here.
-# A session that stops it commits its state to checkpoints/lef_sparse/ (the one resumable checkpoint of
-# the repository, about 5.5 MB); the next session copies it back and the same command resumes.
+# shipped weights, 2,500 steps at 5e-4 on new sequences (--seed 14): about 30 minutes here, run over two
+# sessions. Its last state (step 2,500 of 2,500) is the repository's one resumable checkpoint,
+# checkpoints/lef_sparse/ (5.6 MB): the next candidates start from it (train_realtime2.sh, train_realtime3.sh),
+# and this script, run again, copies it back and only ships and scores it.
 set -euo pipefail
 mkdir -p runs/lef_sparse
 if [ ! -f runs/lef_sparse/last.pt ] && [ -f checkpoints/lef_sparse/last.pt ]; then
