@@ -2,14 +2,11 @@
 # The real-time issue's candidate in training (docs/performance.md, "Smaller diffusions, timed and trained"):
 # the LEF with the 9 x 9 lattice diffusion (--diffusion-sparse) and one stride-2 attention block, from the
 # shipped weights, 2,500 steps at 5e-4 on new sequences (--seed 14): about 30 minutes here, run over two
-# sessions. Its last state (step 2,500 of 2,500) is the repository's one resumable checkpoint,
-# checkpoints/lef_sparse/ (5.6 MB): the next candidates start from it (train_realtime2.sh, train_realtime3.sh),
-# and this script, run again, copies it back and only ships and scores it.
+# sessions. The next candidates start from its last state (train_realtime2.sh, train_realtime3.sh); the
+# repository's one resumable checkpoint is now the best of those (checkpoints/lef_rt3/), so a fresh clone
+# trains this one again from the shipped weights.
 set -euo pipefail
 mkdir -p runs/lef_sparse
-if [ ! -f runs/lef_sparse/last.pt ] && [ -f checkpoints/lef_sparse/last.pt ]; then
-  cp checkpoints/lef_sparse/last.pt checkpoints/lef_sparse/train_config.json runs/lef_sparse/
-fi
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
 lef train -o runs/lef_sparse --init model_src/lef_model/weights/lef.pt --seed 14 --steps 2500 --lr 5e-4 \
   --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 2 --diffusion-sparse --stage-blocks 0,1,1,1

@@ -6,8 +6,7 @@
 # 5,000 steps from lef_single.pt; the same recipe otherwise, one thread each, side by side.
 # A session that stops them commits the LEF's state to checkpoints/ (the one resumable checkpoint).
 set -euo pipefail
-mkdir -p runs/lef_sparse
-if [ ! -f runs/lef_sparse/last.pt ]; then cp checkpoints/lef_sparse/last.pt checkpoints/lef_sparse/train_config.json runs/lef_sparse/; fi
+[ -f runs/lef_sparse/last.pt ] || bash experiments/train_realtime.sh  # the lattice it starts from
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
 COMMON="--seed 15 --lr 5e-4 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 --diffusion-sparse \
   --stage-blocks 0,1,1,0"
