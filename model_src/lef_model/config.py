@@ -47,9 +47,11 @@ class ModelConfig:
     calibration: bool = True  # inverse calibration of the history (off: the history stays in place)
     # The fusion's window attention only on the attention sets that hold a history token (the others keep
     # the join's output): the history reaches no other set, and the layer costs a fraction of its tokens.
+    # A frame with no history token at all (a cold start) runs it on every set, as the full layer does.
     fusion_history_sets: bool = option(False, parse=flag,
                                        help="run the fusion's window attention only on the attention sets "
-                                       "that hold a history token (the rest keep the join's output)")
+                                       "that hold a history token (the rest keep the join's output); on "
+                                       "every set in a frame with no history")
     window_fusion: bool = option(True, parse=flag,
                                  help="the window attention layer of the fusion stage (off: the history "
                                  "joins each token of its own cell alone, 2d -> d)")

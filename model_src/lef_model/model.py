@@ -59,7 +59,9 @@ class FusionStage(nn.Module):
         if not self.history_sets:
             return self.attention(fused, level.valid, part, memory, has)
         with_history = take(pad_rows(has[:, None].to(fused.dtype)), part.slot_token)[:, 0] > 0  # per slot
-        sub, rows = part.restrict(with_history.reshape(-1, part.set_size).any(dim=1))
+        # a cold start (no history token anywhere: the first frame, a reset) runs the layer on every set
+        chosen = with_history.reshape(-1, part.set_size).any(dim=1) | ~has.any()
+        sub, rows = part.restrict(chosen)
         x = take(pad_rows(fused), rows)  # (m, d): the empty slots read the zero row
         valid = take(pad_rows(level.valid[:, None].to(fused.dtype)), rows)[:, 0] > 0
         out = self.attention(x, valid, sub, None if memory is None else take(pad_rows(memory), rows),

@@ -428,3 +428,25 @@ def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history(
     as_join = (seen["restricted"] - joined).abs().amax(dim=1) < 1e-6
     assert as_full[has].all() and (as_full | as_join).all()
     assert (~as_full).sum() > 0  # some sets hold no history, and the layer left them alone
+
+
+def test_fusion_on_the_history_sets_runs_on_every_set_at_a_cold_start():
+    """A frame with no history token at all gets the full fusion layer on every set."""
+    cfg = small_config()
+    full = _model(cfg)
+    restricted = LEF(replace(cfg, fusion_history_sets=True)).eval()
+    restricted.load_state_dict(full.state_dict())
+    inputs = frame_inputs(cfg, random_points(np.random.default_rng(6), 3000))
+    seen = {}
+    with torch.no_grad():
+        for name, model in (("full", full), ("restricted", restricted)):
+            hooks = [model.fusion.register_forward_hook(lambda m, a, out, n=name: seen.__setitem__(n, out)),
+                     model.fusion.join.register_forward_hook(
+                         lambda m, a, out, n=name: seen.__setitem__(n + "_join", out))]
+            model(inputs)
+            for hook in hooks:
+                hook.remove()
+    joined, has = seen["restricted_join"]
+    assert not has.any()
+    assert (seen["full"] - joined).abs().amax() > 1e-3  # the layer changes the tokens
+    assert (seen["restricted"] - seen["full"]).abs().amax() < 1e-5
