@@ -61,9 +61,12 @@ def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None 
     replace the voxel diffusion's seed count and new-cell capacity (graph constants without weights,
     which trade accuracy for speed); max_pillars (the pillar capacity P, an input shape of the graph) and
     coarse_capacity (the backbone's token capacity at strides 2, 4, 8) are capacities without weights
-    too. None: the value of config.SHIP_DEFAULTS where it has one (what ships), else the checkpoint's."""
+    too. None: the value of config.SHIP_DEFAULTS where it has one (what ships), else the checkpoint's.
+    A checkpoint trained with a moving average of its weights (`lef train --ema`) ships the average."""
     _, ckpt = load_checkpoint(path)
     shipped = {key: ckpt[key] for key in ("model_config", "model", "step", "train_config") if key in ckpt}
+    if "ema" in ckpt:
+        shipped["model"], shipped["weights"] = ckpt["ema"], "moving average"
     changes = {"iou_alpha": None if iou_alpha is None else tuple(iou_alpha),
                "refine": None if refine is None else bool(refine),
                "diffusion_seeds": diffusion_seeds, "diffusion_capacity": diffusion_capacity,

@@ -37,6 +37,24 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
+def average_weights(model: LEF) -> dict[str, torch.Tensor]:
+    """A detached copy of the model's weights, the start of their moving average."""
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def update_average(average: dict[str, torch.Tensor], model: LEF, decay: float, step: int) -> None:
+    """One step of the weights' exponential moving average. Its decay ramps up as (1 + step) / (10 +
+    step) until it reaches `decay`, so the first steps do not keep the start's weights for long; integer
+    buffers are copied."""
+    d = min(decay, (1 + step) / (10 + step))
+    with torch.no_grad():
+        for k, v in model.state_dict().items():
+            if v.is_floating_point():
+                average[k].mul_(d).add_(v.detach(), alpha=1.0 - d)
+            else:
+                average[k].copy_(v)
+
+
 def crop_yaw(cfg: TrainConfig, rng: np.random.Generator) -> float:
     """A sample's crop turn (radians): uniform in +-rotate degrees for a `rotate_share` of the samples,
     else 0. The share's draw comes after the yaw's, so a sample turned at share 1 turns the same way
@@ -95,7 +113,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
     device = _device(cfg.device)
     model = LEF(crop_cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    step = 0
+    step, average = 0, None
     ckpt_path = out_dir / "last.pt"
     if resume and ckpt_path.exists():
         deployed, ckpt = load_checkpoint(ckpt_path)
@@ -105,8 +123,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
         model.load_state_dict(deployed.state_dict())  # onto the model's device
         opt.load_state_dict(ckpt["optimizer"])
         step = ckpt["step"]
+        average = ckpt.get("ema")
     elif cfg.init:
         initialise_from(model, cfg.init)
+    if cfg.ema <= 0:
+        average = None
+    elif step == 0 or average is None:
+        average = average_weights(model)
+    else:
+        average = {k: v.to(device) for k, v in average.items()}
     model.train()
     net = model
     if world > 1:
@@ -153,6 +178,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             group["lr"] = lr
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
+        if average is not None:
+            update_average(average, model, cfg.ema, step)
         step += 1
         if on_step is not None and rank == 0:
             on_step(step, last_step, totals)
@@ -167,7 +194,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
                                       "elapsed_s": round(time.monotonic() - start, 1)}) + "\n")
             if step % cfg.checkpoint_every == 0 or step == last_step or out_of_time:
                 save_checkpoint(ckpt_path, model, config=cfg.model, train_config=_as_dict(cfg),
-                                optimizer=opt.state_dict(), step=step)
+                                optimizer=opt.state_dict(), step=step,
+                                **({"ema": average} if average is not None else {}))
         if out_of_time:
             break
     if world > 1:

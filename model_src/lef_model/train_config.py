@@ -25,6 +25,9 @@ class TrainConfig:
     lr: float = option(2e-3, parse=number(float, 0.0, low_open=True),
                        help="peak learning rate of the warm-up and cosine schedule")
     weight_decay: float = 0.01
+    ema: float = option(0.0, parse=number(float, 0.0, 1.0, low_open=False),
+                        help="decay per step of an exponential moving average of the weights, kept in the "
+                        "checkpoint beside them; `lef ship` ships the average (0: none)")
     warmup: int = 150  # linear warm-up steps, then cosine decay to 5% of the peak
     max_history: int = 2  # FrameDrop: each sample unrolls 0..max_history earlier frames
     history_window: int = 5  # ... drawn from this many frames before the target

@@ -130,6 +130,47 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
         ship(tmp_path / "last.pt", tmp_path / "broken.pt", coarse_capacity=(200, 100))
 
 
+def test_the_moving_average_follows_the_weights_resumes_and_is_what_ships(tmp_path):
+    """--ema: the checkpoint keeps the average beside the weights; it lies between the start and the last
+    weights, a resumed run goes on from it (not from the weights), and `ship` writes the average."""
+    from lef_model.checkpoint import ship
+    from lef_model.train import update_average
+
+    average = {"w": torch.zeros(2), "n": torch.zeros(1, dtype=torch.int64)}
+    model = torch.nn.Module()
+    model.register_buffer("w", torch.ones(2))
+    model.register_buffer("n", torch.full((1,), 7))
+    update_average(average, model, 0.9, 100)  # past the ramp: 0.9 * 0 + 0.1 * 1
+    assert torch.allclose(average["w"], torch.full((2,), 0.1)) and average["n"].item() == 7
+    update_average(average, model, 0.9, 0)  # the ramp's first step keeps 1 / 10 of the average
+    assert torch.allclose(average["w"], torch.full((2,), 0.01 + 0.9))
+
+    cfg = replace(_tiny_train_config(3), ema=0.5, lr=1e-2)
+    train(replace(cfg, stop_step=2), tmp_path / "a")
+    saved = load_checkpoint(tmp_path / "a" / "last.pt")[1]["ema"]
+    start = LEF(small_config()).state_dict()
+    train(cfg, tmp_path / "b")
+    trained, ckpt = load_checkpoint(tmp_path / "b" / "last.pt")
+    raw = trained.state_dict()
+    moved = [k for k, v in raw.items() if v.is_floating_point() and not torch.equal(v, ckpt["ema"][k])]
+    assert moved  # the average is not the weights
+    ship(tmp_path / "b" / "last.pt", tmp_path / "b" / "shipped.pt")
+    shipped, shipped_ckpt = load_checkpoint(tmp_path / "b" / "shipped.pt")
+    assert shipped_ckpt["weights"] == "moving average"
+    for k, v in shipped.state_dict().items():
+        assert torch.equal(v, ckpt["ema"][k]), k
+    assert set(start) == set(ckpt["ema"])
+    train(cfg, tmp_path / "a")  # resumed at step 2: its average goes on from the saved one
+    weights, resumed = load_checkpoint(tmp_path / "a" / "last.pt")
+    assert resumed["step"] == 3
+    d = min(0.5, 3 / 12)  # the ramp at the third step
+    for k, v in weights.state_dict().items():
+        if v.is_floating_point():
+            assert torch.allclose(resumed["ema"][k], d * saved[k] + (1 - d) * v, atol=1e-6), k
+    train(_tiny_train_config(1), tmp_path / "c")
+    assert "ema" not in load_checkpoint(tmp_path / "c" / "last.pt")[1]
+
+
 def test_stop_step_ends_the_run_early_on_the_full_schedule(tmp_path):
     """--stop-step 2 of a 4-step schedule: the checkpoint is at step 2 and its learning rate is the
     4-step schedule's, not a 2-step one's."""
