@@ -7,9 +7,10 @@
 # at 2,048 / 8,192, and scored with the model card's command and lef eval-real.
 set -euo pipefail
 mkdir -p runs/rt4
-[ -f checkpoints/lef_rt3/last.pt ] || { echo "needs checkpoints/lef_rt3/last.pt (git history)"; exit 1; }
+INIT=checkpoints/lef_rt3/last.pt  # rt3's last state, in git history since checkpoints/lef_rt5 replaced it
+if [ ! -f $INIT ]; then git show 0851fae:$INIT > runs/rt4/rt3_last.pt; INIT=runs/rt4/rt3_last.pt; fi
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
-COMMON="--init checkpoints/lef_rt3/last.pt --seed 17 --steps 2500 --lr 3e-4 --rotate-share 0.5 --sensors $S \
+COMMON="--init $INIT --seed 17 --steps 2500 --lr 3e-4 --rotate-share 0.5 --sensors $S \
   --parked-rows 0.3 --threads 1 --diffusion-sparse --fusion-history-sets"
 lef train -o runs/rt4/lef --stage-blocks 0,1,1,1 $COMMON &
 lef train -o runs/rt4/lef_nos8 --stage-blocks 0,1,1,0 $COMMON
