@@ -400,21 +400,16 @@ def test_an_old_config_reads_as_the_sincos_heading_and_the_axis_head_adds_only_t
         small_config(heading="euler")
 
 
-def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history():
-    """With fusion_history_sets, every token that holds history (and every other token of its attention
-    set) gets the full fusion layer's output, and the tokens of the other sets keep the join's output."""
-    cfg = small_config()
+def _full_and_restricted_fusion(cfg, inputs_of) -> dict:
+    """The fusion stage's output and its join's (output, has-history) for one frame, from a model with the
+    full fusion layer ("full") and the same weights with fusion_history_sets ("restricted").
+    inputs_of(full) makes the frame's inputs."""
     full = _model(cfg)
     restricted = LEF(replace(cfg, fusion_history_sets=True)).eval()
     restricted.load_state_dict(full.state_dict())
-    rng = np.random.default_rng(5)
+    seen = {}
     with torch.no_grad():
-        state = _state(full(frame_inputs(cfg, random_points(rng, 3000))))
-        state[c.HISTORY_VALID][:30] = True  # history in one corner of the grid (column 3, rows 0-29)
-        state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 3)], 1)
-        state[c.HISTORY_FEATURES][:30] = rng.normal(size=(30, cfg.d_model))
-        inputs = frame_inputs(cfg, random_points(rng, 3000), state, np.eye(4), 0.1)
-        seen = {}
+        inputs = inputs_of(full)
         for name, model in (("full", full), ("restricted", restricted)):
             hooks = [model.fusion.register_forward_hook(lambda m, a, out, n=name: seen.__setitem__(n, out)),
                      model.fusion.join.register_forward_hook(
@@ -422,6 +417,23 @@ def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history(
             model(inputs)
             for hook in hooks:
                 hook.remove()
+    return seen
+
+
+def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history():
+    """With fusion_history_sets, every token that holds history (and every other token of its attention
+    set) gets the full fusion layer's output, and the tokens of the other sets keep the join's output."""
+    cfg = small_config()
+    rng = np.random.default_rng(5)
+
+    def with_history(full):
+        state = _state(full(frame_inputs(cfg, random_points(rng, 3000))))
+        state[c.HISTORY_VALID][:30] = True  # history in one corner of the grid (column 3, rows 0-29)
+        state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 3)], 1)
+        state[c.HISTORY_FEATURES][:30] = rng.normal(size=(30, cfg.d_model))
+        return frame_inputs(cfg, random_points(rng, 3000), state, np.eye(4), 0.1)
+
+    seen = _full_and_restricted_fusion(cfg, with_history)
     joined, has = seen["restricted_join"]
     assert has.sum() > 10  # the history reached tokens
     as_full = (seen["restricted"] - seen["full"]).abs().amax(dim=1) < 1e-5
@@ -433,19 +445,8 @@ def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history(
 def test_fusion_on_the_history_sets_runs_on_every_set_at_a_cold_start():
     """A frame with no history token at all gets the full fusion layer on every set."""
     cfg = small_config()
-    full = _model(cfg)
-    restricted = LEF(replace(cfg, fusion_history_sets=True)).eval()
-    restricted.load_state_dict(full.state_dict())
-    inputs = frame_inputs(cfg, random_points(np.random.default_rng(6), 3000))
-    seen = {}
-    with torch.no_grad():
-        for name, model in (("full", full), ("restricted", restricted)):
-            hooks = [model.fusion.register_forward_hook(lambda m, a, out, n=name: seen.__setitem__(n, out)),
-                     model.fusion.join.register_forward_hook(
-                         lambda m, a, out, n=name: seen.__setitem__(n + "_join", out))]
-            model(inputs)
-            for hook in hooks:
-                hook.remove()
+    seen = _full_and_restricted_fusion(
+        cfg, lambda full: frame_inputs(cfg, random_points(np.random.default_rng(6), 3000)))
     joined, has = seen["restricted_join"]
     assert not has.any()
     assert (seen["full"] - joined).abs().amax() > 1e-3  # the layer changes the tokens
