@@ -9,8 +9,8 @@ set -euo pipefail
 R=runs/rt5/lef
 mkdir -p $R runs/rt5/curve
 if [ ! -f $R/last.pt ] && [ -f checkpoints/lef_rt5/last.pt ]; then cp checkpoints/lef_rt5/* $R/; fi
-INIT=checkpoints/lef_rt3/last.pt
-if [ ! -f $R/last.pt ] && [ ! -f $INIT ]; then git show 0851fae:$INIT > runs/rt5/rt3_last.pt; INIT=runs/rt5/rt3_last.pt; fi
+INIT=checkpoints/lef_rt3/last.pt  # a resumed run ignores it, but lef train wants a file that exists
+if [ ! -f $INIT ]; then git show 0851fae:$INIT > runs/rt5/rt3_last.pt; INIT=runs/rt5/rt3_last.pt; fi
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
 lef train -o $R --init $INIT --seed 19 --steps 10000 --lr 5e-4 --ema 0.999 --rotate-share 0.5 --sensors $S \
   --parked-rows 0.3 --threads 1 --diffusion-sparse --stage-blocks 0,1,1,1 --fusion-history-sets &
