@@ -2,9 +2,9 @@
 # The real-time issue's candidate in training (docs/performance.md, "Smaller diffusions, timed and trained"):
 # the LEF with the 9 x 9 lattice diffusion (--diffusion-sparse) and one stride-2 attention block, from the
 # shipped weights, 2,500 steps at 5e-4 on new sequences (--seed 14): about 30 minutes here, run over two
-# sessions. The next candidates start from its last state (train_realtime2.sh, train_realtime3.sh); the
-# repository's one resumable checkpoint is now the best of those (checkpoints/lef_rt3/), so a fresh clone
-# trains this one again from the shipped weights.
+# sessions. The next candidates start from its last state (train_realtime2.sh, train_realtime3.sh); it is
+# not kept (the repository's one resumable checkpoint is a later run's), so a fresh clone trains this one
+# again from the shipped weights.
 set -euo pipefail
 mkdir -p runs/lef_sparse
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
