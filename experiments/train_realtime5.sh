@@ -15,7 +15,10 @@ S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
 lef train -o $R --init $INIT --seed 19 --steps 10000 --lr 5e-4 --ema 0.999 --rotate-share 0.5 --sensors $S \
   --parked-rows 0.3 --threads 1 --diffusion-sparse --stage-blocks 0,1,1,1 --fusion-history-sets &
 TRAIN=$!
-m=500  # the learning curve: the average once past each 500 steps
+# the learning curve: the average once past each 500 steps, from the first multiple after the resumed step
+s0=$(tail -1 $R/log.jsonl 2>/dev/null | python -c "import json,sys; print(json.loads(sys.stdin.read())['step'])" \
+     2>/dev/null || echo 0)
+m=$(( (s0 / 500 + 1) * 500 ))
 while kill -0 $TRAIN 2>/dev/null; do
   s=$(tail -1 $R/log.jsonl 2>/dev/null | python -c "import json,sys; print(json.loads(sys.stdin.read())['step'])" \
       2>/dev/null || echo 0)

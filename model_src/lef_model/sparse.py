@@ -70,15 +70,15 @@ def take_rows(x: Tensor, idx: Tensor) -> Tensor:
     return take(pad_rows(x), idx)
 
 
-def select_cells(priority: Tensor, capacity: int) -> Tensor:
-    """Indices of the `capacity` highest-priority cells, ties broken by lower cell index first.
+def select_cells(counts: Tensor, capacity: int, most: int) -> Tensor:
+    """Indices of the `capacity` cells with the highest counts, ties broken by lower cell index first;
+    cells of count 0 are not wanted (fewer come back where fewer are counted).
 
-    `priority` (n,) holds small non-negative integers (as float); 0 means "not wanted".
-    """
-    n = priority.shape[0]
-    tie = (n - torch.arange(n, device=priority.device)).to(torch.float32) / (n + 1)
-    _, idx = torch.topk(priority + tie, capacity)
-    return idx
+    `counts` (n,) holds integers 0..most (as float). The cells are listed count by count, most first,
+    each count's cells in index order: the order of a top-k of count + a tie-breaker falling with the
+    index, without its sort of n cells."""
+    cells = [torch.nonzero(counts == v)[:, 0] for v in range(most, 0, -1)]
+    return torch.cat(cells)[:capacity]
 
 
 def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int], capacity: int
@@ -94,8 +94,7 @@ def downsample_cells(coords: Tensor, valid: Tensor, fine_shape: tuple[int, int],
     coarse = cell_ids(coords // 2, valid, cw, n)
     counts = torch.zeros(n + 1, device=coords.device).scatter_add(0, coarse, valid.to(torch.float32))
     counts = counts[:n]
-    idx = select_cells(counts, min(capacity, n))
-    idx, keep = with_sentinel(idx[torch.nonzero(counts[idx] > 0)[:, 0]])
+    idx, keep = with_sentinel(select_cells(counts, capacity, 4))  # 2 x 2 children at most
     return torch.stack([idx // cw, idx % cw], dim=1), keep
 
 
@@ -120,14 +119,17 @@ def window_slots(coords: Tensor, valid: Tensor, shape: tuple[int, int], window: 
     win_row, win_col = r // window, c // window
     win_col = pick(win_row % 2 == 1, win_cols - 1 - win_col, win_col)  # the snake order
     win = pick(valid, win_row * win_cols + win_col, n_windows)
-    key = win * (window * window) + (r % window) * window + c % window
-    order = torch.argsort(key)  # valid tokens first (invalid ones sort last, into the trash window)
+    area = window * window
+    key = win * area + (r % window) * window + c % window  # invalid tokens: inside the trash window
+    # A counting sort: the valid tokens' keys are unique (one token a cell), so a token's place in window
+    # order is the number of valid keys below its own. The same slots as a sort of the T keys, cheaper.
+    occupied = torch.zeros((n_windows + 1) * area, dtype=torch.int64, device=coords.device)
+    occupied = occupied.scatter(0, key, valid.to(torch.int64))  # an invalid token writes 0: no valid key
     trash = n_sets * set_size
-    position = torch.empty_like(order).scatter(0, order, torch.arange(t, device=coords.device))
-    slot = pick(valid, position, trash)
-    slot_token = pick(valid[order], order, t)
-    slot_token = torch.cat([slot_token, slot_token.new_full((trash - t,), t)])  # the last set's empty slots
-    return slot, slot_token, n_sets
+    slot = pick(valid, take(torch.cumsum(occupied, 0), key) - 1, trash)
+    tokens = torch.arange(t, device=coords.device)  # each slot's token; the invalid ones land on the trash
+    slot_token = torch.full((trash + 1,), t, dtype=torch.int64, device=coords.device).scatter(0, slot, tokens)
+    return slot, slot_token[:trash], n_sets
 
 
 def sinusoid(x: Tensor, dim: int, max_period: float) -> Tensor:

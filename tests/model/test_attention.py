@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from lef_model.attention import GEOMETRY, WindowAttentionLayer, partition, set_attention
-from lef_model.sparse import window_slots
+from lef_model.sparse import downsample_cells, window_slots
 
 
 def _naive(q, k, v, coords, valid, window, shift, set_size, heads):
@@ -142,3 +142,23 @@ def test_a_layer_on_the_restricted_partition_gives_its_tokens_what_the_full_one_
     assert set(rows[real].tolist()) == set(in_kept[in_kept < t].tolist())  # every token of the kept sets
     torch.testing.assert_close(out[real], full[rows[real]], atol=1e-5, rtol=1e-5)
     assert (out[~real] == 0).all()
+
+
+def test_the_coarse_cells_are_those_with_most_children_first_then_by_index_up_to_the_capacity():
+    """downsample_cells against a plain sort: the occupied stride-2 cells by their count of valid children,
+    most first, ties by lower cell index; the capacity cuts the last of that order; a sentinel ends it."""
+    rng = np.random.default_rng(3)
+    fine, t = (21, 17), 150
+    cells = rng.choice(fine[0] * fine[1], t, replace=False)
+    coords = torch.from_numpy(np.stack([cells // fine[1], cells % fine[1]], 1))
+    valid = torch.from_numpy(rng.random(t) < 0.8)
+    cw = (fine[1] + 1) // 2
+    parent = (coords[:, 0] // 2 * cw + coords[:, 1] // 2)[valid].tolist()
+    counts = {p: parent.count(p) for p in set(parent)}
+    want = sorted(counts, key=lambda p: (-counts[p], p))
+    assert max(counts.values()) > 1 and len(set(counts.values())) > 1  # ties and counts to sort by
+    for capacity in (len(want) + 5, len(want), 7):
+        got, keep = downsample_cells(coords, valid, fine, capacity)
+        n = min(capacity, len(want))
+        assert torch.equal(keep, torch.arange(n + 1) < n)
+        assert (got[:n, 0] * cw + got[:n, 1]).tolist() == want[:n]
