@@ -9,7 +9,7 @@ for ckpt in $(ls runs/rt5/curve/step_*.pt | sort -t_ -k2 -n); do
   mkdir -p $out
   if [ ! -f $out/eval_real.json ]; then
     lef ship --checkpoint $ckpt -o $out/shipped.pt --diffusion-seeds 1024 --diffusion-capacity 4096 > /dev/null
-    lef export --checkpoint $out/shipped.pt -o $out/model.onnx > /dev/null 2>&1
+    lef export --checkpoint $out/shipped.pt -o $out/model.onnx --parity-frames 1 > /dev/null 2>&1
     lef eval --seeds 0-3 --frames 40 --score-threshold 0.05 --threads 1 --model $out/model.onnx \
       -o $out/eval.json > /dev/null
     lef eval-real --data ../shared/data/real --threads 1 --model $out/model.onnx -o $out/eval_real.json > /dev/null
