@@ -59,6 +59,9 @@ class TrainConfig:
                         help="the world every training sequence is drawn in: validation, the world every "
                         "figure of the project is measured in, or clutter, which adds street furniture, "
                         "trees, fences, parked two-wheelers and the ego's own returns as hard negatives")
+    world_share: float = option(1.0, parse=number(float, 0.0, 1.0),
+                                help="the share of training sequences drawn in --world, each by its seed; the "
+                                "others are drawn in the validation world")
     init: str = option("", parse=text, metavar="CHECKPOINT",
                        help="start a new run from this checkpoint's weights, matched by name; another width "
                        "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
@@ -88,6 +91,8 @@ class TrainConfig:
             raise InputError("targets", f"one of {TARGETS}", repr(self.targets))
         if self.world not in WORLDS:
             raise InputError("world", f"one of {sorted(WORLDS)}", repr(self.world))
+        if not 0.0 <= self.world_share <= 1.0:
+            raise InputError("world_share", "a share in [0, 1]", repr(self.world_share))
         unknown = sorted(set(self.sensors) - set(SENSOR_PRESETS))
         if unknown:
             raise InputError("sensors", f"names from {sorted(SENSOR_PRESETS)}", ", ".join(unknown))
@@ -102,13 +107,15 @@ class TrainConfig:
         values.setdefault("rotate", 0.0)  # ... and before TrainConfig.rotate
         values.setdefault("rotate_share", 1.0)  # ... and before TrainConfig.rotate_share
         values.setdefault("world", "validation")  # ... and before TrainConfig.world
+        values.setdefault("world_share", 1.0)  # ... and before TrainConfig.world_share
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
         """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
         or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper, in
-        the named `world`."""
-        clutter = WORLDS[self.world]
+        the named `world` (or, for the sequences that `world_share` leaves out, the validation world)."""
+        drawn = self.world_share >= 1.0 or np.random.default_rng([seq_seed, 8]).random() < self.world_share
+        clutter = WORLDS[self.world if drawn else "validation"]
         if not self.sensors:
             return (SimConfig(parked_row_share=self.parked_rows, clutter=clutter)
                     if self.parked_rows or clutter.any else None)

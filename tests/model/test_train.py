@@ -13,7 +13,7 @@ import torch
 from lef_model.checkpoint import load_checkpoint, save_checkpoint
 from lef_model.data import SequenceSampler, frame_drop
 from lef_model.model import LEF
-from lef_model.train import TrainConfig, crop_yaw, learning_rate, train
+from lef_model.train import TrainConfig, _as_dict, crop_yaw, learning_rate, train
 from lef_runtime import contract as c
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import relative_pose, transform_boxes, transform_points
@@ -217,6 +217,27 @@ def test_training_sequences_draw_their_lidar_from_the_named_presets(tmp_path):
     assert replace(_tiny_train_config(1), parked_rows=0.3).sequence_sim(5).parked_row_share == 0.3
     with pytest.raises(InputError, match="parked_rows"):
         replace(cfg, parked_rows=2.0)
+
+
+def test_a_share_of_the_training_sequences_is_drawn_in_the_named_world_each_by_its_seed():
+    """--world-share: each sequence is drawn in --world or in the validation world by its seed alone (the same
+    seed, the same world); 1 draws every one in --world, 0 none; a share outside [0, 1] is refused."""
+    from lef_runtime.errors import InputError
+    from lef_sim.sim_config import WORLDS
+
+    cfg = replace(_tiny_train_config(1), sensors=("hdl64e",), world="clutter")
+    seeds = range(1_000_000, 1_000_200)
+    def worlds(share):
+        shared = replace(cfg, world_share=share)
+        return [shared.sequence_sim(s).clutter == WORLDS["clutter"] for s in seeds]
+    assert all(worlds(1.0)) and not any(worlds(0.0))
+    mixed = worlds(0.3)
+    assert 0.2 < sum(mixed) / len(mixed) < 0.4
+    assert worlds(0.3) == mixed
+    older = {k: v for k, v in _as_dict(cfg).items() if k != "world_share"}  # a run from before the option
+    assert TrainConfig.from_dict(older).world_share == 1.0
+    with pytest.raises(InputError, match="world_share"):
+        replace(cfg, world_share=1.5)
 
 
 def test_a_run_can_start_from_another_models_weights_matched_by_name(tmp_path):
