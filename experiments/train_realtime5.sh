@@ -1,33 +1,25 @@
 #!/usr/bin/env bash
 # The fifth real-time round (docs/performance.md, "Real time"): rt3's weights (checkpoints/lef_rt3 in git
 # history, commit 0851fae; experiments/train_realtime3.sh) trained 10,000 steps more at rt3's own peak
-# rate, 5e-4, with a moving average of the weights (--ema 0.999), one thread. It spans sessions: the
-# repository's resumable checkpoint, checkpoints/lef_rt5/, is copied back and the run resumes from it;
-# a copy of the average is shipped every 500 steps (runs/rt5/curve/) for a learning curve. At the end the
-# average is shipped at 1,024 seeds / 4,096 cells and scored with the model card's command.
+# rate, 5e-4, with a moving average of the weights (--ema 0.999), one thread: about 2 h 50 min of one core,
+# over two sessions (it resumes from runs/rt5/lef/last.pt). A copy of the average is shipped every 500 steps
+# (runs/rt5/curve/) for a learning curve. At the end the average is shipped at 1,024 seeds / 4,096 cells and
+# scored with the model card's command; that shipped average is kept as checkpoints/lef_rt5/shipped.pt
+# (the run is done: its resumable state is gone from the repository, in git history at b0ca6af).
 set -euo pipefail
 R=runs/rt5/lef
 mkdir -p $R runs/rt5/curve
-if [ ! -f $R/last.pt ] && [ -f checkpoints/lef_rt5/last.pt ]; then cp checkpoints/lef_rt5/* $R/; fi
+if [ ! -f $R/last.pt ]; then  # its state at step 1,850, the repository's checkpoint until it was done
+  for f in last.pt train_config.json; do git show b0ca6af:checkpoints/lef_rt5/$f > $R/$f; done
+fi
 INIT=checkpoints/lef_rt3/last.pt  # a resumed run ignores it, but lef train wants a file that exists
 if [ ! -f $INIT ]; then git show 0851fae:$INIT > runs/rt5/rt3_last.pt; INIT=runs/rt5/rt3_last.pt; fi
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
 lef train -o $R --init $INIT --seed 19 --steps 10000 --lr 5e-4 --ema 0.999 --rotate-share 0.5 --sensors $S \
   --parked-rows 0.3 --threads 1 --diffusion-sparse --stage-blocks 0,1,1,1 --fusion-history-sets &
 TRAIN=$!
-# the learning curve: the average once past each 500 steps, from the first multiple after the resumed step
-s0=$(tail -1 $R/log.jsonl 2>/dev/null | python -c "import json,sys; print(json.loads(sys.stdin.read())['step'])" \
-     2>/dev/null || echo 0)
-m=$(( (s0 / 500 + 1) * 500 ))
-while kill -0 $TRAIN 2>/dev/null; do
-  s=$(tail -1 $R/log.jsonl 2>/dev/null | python -c "import json,sys; print(json.loads(sys.stdin.read())['step'])" \
-      2>/dev/null || echo 0)
-  while [ "$s" -ge $m ]; do
-    [ -f runs/rt5/curve/step_$m.pt ] || lef ship --checkpoint $R/last.pt -o runs/rt5/curve/step_$m.pt > /dev/null
-    m=$((m + 500))
-  done
-  sleep 15
-done
+. experiments/curve_copies.sh
+curve_copies $R runs/rt5/curve 500 $TRAIN
 wait $TRAIN
 lef ship --checkpoint $R/last.pt -o $R/shipped.pt --diffusion-seeds 1024 --diffusion-capacity 4096
 lef export --checkpoint $R/shipped.pt -o $R/model.onnx

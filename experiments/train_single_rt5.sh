@@ -16,17 +16,8 @@ lef train -o $R --fusion none --init model_src/lef_model/weights/lef_single.pt -
   --ema 0.999 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 --diffusion-sparse \
   --stage-blocks 0,1,1,1 &
 TRAIN=$!
-step() { tail -1 $R/log.jsonl 2>/dev/null | python -c "import json,sys; print(json.loads(sys.stdin.read())['step'])" \
-         2>/dev/null || echo 0; }
-m=$(( ($(step) / 2500 + 1) * 2500 ))  # the first multiple of 2,500 after the resumed step
-while kill -0 $TRAIN 2>/dev/null; do
-  s=$(step)
-  while [ "$s" -ge $m ]; do
-    [ -f $R/curve/step_$m.pt ] || lef ship --checkpoint $R/last.pt -o $R/curve/step_$m.pt > /dev/null
-    m=$((m + 2500))
-  done
-  sleep 15
-done
+. experiments/curve_copies.sh
+curve_copies $R $R/curve 2500 $TRAIN
 wait $TRAIN
 lef ship --checkpoint $R/last.pt -o $R/shipped.pt --diffusion-seeds 1024 --diffusion-capacity 4096
 lef export --checkpoint $R/shipped.pt -o $R/model.onnx
