@@ -19,7 +19,8 @@ new, old = sys.argv[1:3]
 recording = sys.argv[3] if len(sys.argv) > 3 else "../shared/data/real/kitti_object/velodyne"
 threads = int(sys.argv[4]) if len(sys.argv) > 4 else 1
 feeds = graph_inputs(new, recording_frames(recording, 6), 1, threads)
-sessions = [ort.InferenceSession(m, session_options(threads), providers=["CPUExecutionProvider"]) for m in (new, old)]
+sessions = [ort.InferenceSession(m, session_options(threads), providers=["CPUExecutionProvider"])
+            for m in (new, old)]
 times = np.zeros((2, len(feeds), ROUNDS))
 for r in range(ROUNDS):
     for i, feed in enumerate(feeds):
@@ -28,5 +29,5 @@ for r in range(ROUNDS):
             session.run(None, feed)
             times[j, i, r] = time.perf_counter() - start
 print("pillars", [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds])
-for name, t in zip((new, old), times):
+for name, t in zip((new, old), times, strict=True):
     print(name, np.round(np.median(t, axis=1) * 1000, 1).tolist())

@@ -60,8 +60,8 @@ class TrainConfig:
                         "figure of the project is measured in, or clutter, which adds street furniture, "
                         "trees, fences, parked two-wheelers and the ego's own returns as hard negatives")
     world_share: float = option(1.0, parse=number(float, 0.0, 1.0),
-                                help="the share of training sequences drawn in --world, each by its seed; the "
-                                "others are drawn in the validation world")
+                                help="the share of training sequences drawn in --world, each by its seed; "
+                                "the others are drawn in the validation world")
     init: str = option("", parse=text, metavar="CHECKPOINT",
                        help="start a new run from this checkpoint's weights, matched by name; another width "
                        "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
