@@ -3,8 +3,6 @@ the decoded box and the IoU head's term."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import torch
 import torch.nn.functional as F
 from lef_runtime.contract import Grid
@@ -12,8 +10,6 @@ from torch import Tensor
 
 from .heads import REG_DIM, decode_boxes
 from .targets import Targets, iou_targets
-
-LONG_M = 7.0  # metres: a long vehicle (the model card's "over 7 m" column)
 
 
 def sigmoid_focal_loss(logits: Tensor, target: Tensor, mask: Tensor, alpha: float = 0.25,
@@ -28,13 +24,12 @@ def sigmoid_focal_loss(logits: Tensor, target: Tensor, mask: Tensor, alpha: floa
 
 
 def center_focal_loss(logits: Tensor, target: Tensor, mask: Tensor, alpha: float = 2.0,
-                      beta: float = 4.0, pos_weight: Tensor | None = None) -> Tensor:
-    """CenterNet's penalty-reduced focal loss on Gaussian heatmaps, normalised by the positives (counted,
-    not weighted); pos_weight (T,) scales each token's positive term."""
+                      beta: float = 4.0) -> Tensor:
+    """CenterNet's penalty-reduced focal loss on Gaussian heatmaps, normalised by the positives."""
     p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     pos = (target >= 1.0).to(p.dtype) * mask[:, None]
     neg = (1 - pos) * mask[:, None]
-    pos_loss = -torch.log(p) * (1 - p) ** alpha * pos * (1.0 if pos_weight is None else pos_weight[:, None])
+    pos_loss = -torch.log(p) * (1 - p) ** alpha * pos
     neg_loss = -torch.log(1 - p) * p**alpha * (1 - target) ** beta * neg
     return (pos_loss.sum() + neg_loss.sum()) / torch.clamp(pos.sum(), min=1.0)
 
@@ -100,29 +95,15 @@ def iou_loss(logits: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     return loss.sum() / torch.clamp(mask.sum(), min=1.0)
 
 
-def long_box_factor(targets: Targets, long_weight: float) -> Tensor:
-    """(T,) long_weight on the tokens assigned to a box longer than LONG_M (buses and trucks), 1 elsewhere."""
-    if long_weight == 1.0 or targets.boxes.shape[0] == 0:
-        return torch.ones_like(targets.regression_weight)
-    long = targets.boxes[targets.assigned, 3] > LONG_M
-    return torch.where(long, torch.full_like(targets.regression_weight, long_weight),
-                       torch.ones_like(targets.regression_weight))
-
-
 def detection_loss(out: dict[str, Tensor], targets: Targets, grid: Grid, seg_weight: float = 1.0,
                    center_weight: float = 1.0, corner_weight: float = 1.0, head: Targets | None = None,
-                   head_grid: Grid | None = None, long_weight: float = 1.0) -> dict[str, Tensor]:
+                   head_grid: Grid | None = None) -> dict[str, Tensor]:
     """The terms and their weighted sum: the segmentation on the stride-1 tokens (`targets`), the rest on
     the head's tokens (`head` on `head_grid`; by default the same as the stride-1 ones), the IoU term where
-    the model has an IoU head. long_weight scales the heatmap peaks and the box and corner weights of the
-    tokens assigned to boxes longer than LONG_M (`long_box_factor`)."""
+    the model has an IoU head."""
     head, head_grid = head or targets, head_grid or grid
     seg = sigmoid_focal_loss(out["seg_logits"], targets.foreground, out["token_valid"].to(torch.float32))
-    factor = long_box_factor(head, long_weight)
-    center = center_focal_loss(out["heat_logits"], head.heatmap, out["head_valid"].to(torch.float32),
-                               pos_weight=factor)
-    if long_weight != 1.0:
-        head = replace(head, regression_weight=head.regression_weight * factor)
+    center = center_focal_loss(out["heat_logits"], head.heatmap, out["head_valid"].to(torch.float32))
     box = box_loss(out["regression"], head.regression, head.regression_weight)
     corner = corner_loss(head_grid, out["head_coords"], out["regression"], head)
     terms = {"seg": seg, "center": center, "box": box, "corner": corner}

@@ -169,7 +169,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
             out, last = unroll(net, sampler.passes(indices, centre, yaw), grid, device)
             losses = frame_loss(crop_cfg, out, torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
                                 LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0, cfg.corner_weight,
-                                device, cfg.long_weight)
+                                device)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v.detach()) / cfg.accumulate
@@ -205,7 +205,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
 
 def frame_loss(model_cfg: ModelConfig, out: dict, boxes: torch.Tensor, labels: torch.Tensor,
                length_sigma_divisor: float = 0.0, corner_weight: float = 1.0,
-               device: torch.device | str = "cpu", long_weight: float = 1.0) -> dict[str, torch.Tensor]:
+               device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
     """`detection_loss` of one frame's model outputs against its ground truth: the targets are built on the
     stride-1 tokens and, for a head at another stride, on the head's cells of its grid (on the CPU)."""
     def targets(grid, coords, valid):
@@ -216,8 +216,7 @@ def frame_loss(model_cfg: ModelConfig, out: dict, boxes: torch.Tensor, labels: t
     stride1 = targets(grid, out["token_coords"], out["token_valid"])
     hg = head_grid(grid, model_cfg.head_stride)
     head = targets(hg, out["head_coords"], out["head_valid"]) if model_cfg.head_stride != 1 else None
-    return detection_loss(out, stride1, grid, corner_weight=corner_weight, head=head, head_grid=hg,
-                          long_weight=long_weight)
+    return detection_loss(out, stride1, grid, corner_weight=corner_weight, head=head, head_grid=hg)
 
 
 def initialise_from(model: LEF, path: str | Path) -> list[str]:

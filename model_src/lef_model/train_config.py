@@ -68,9 +68,6 @@ class TrainConfig:
                        "identity). A run folder that resumes ignores it ('': random weights)")
     corner_weight: float = option(1.0, parse=number(float, 0.0),
                                   help="weight of the corner loss on the decoded box (0 leaves it out)")
-    long_weight: float = option(1.0, parse=number(float, 0.0, low_open=True),
-                                help="weight of the heatmap peaks and box terms of buses and trucks (boxes "
-                                "longer than 7 m) against the other objects' 1")
     targets: str = option("long", parse=choice(TARGETS),
                           help="long: a training crop keeps the boxes it cuts (their visible part is "
                           "foreground, with no heatmap peak), and the heatmap is stretched along buses and "

@@ -150,30 +150,3 @@ def test_a_box_whose_centre_lies_outside_the_grid_is_foreground_and_regressed_wi
     inside[0, 0] = edge - 1.0  # the same bus with its centre in the grid has its peak
     peak = build_targets(GRID, coords, valid, inside, torch.tensor([0]), 0.32, 12.0).heatmap.max()
     assert float(peak) == 1.0
-
-
-def test_the_long_weight_scales_a_bus_peak_and_its_box_terms_but_not_a_car():
-    """A bus (12 m) and a car, both mispredicted alike: long_weight 3 makes the bus's heatmap peak cost three
-    times as much, and gives its tokens three times their box weight against the car's; with only the car
-    in the frame the loss does not change."""
-    from lef_model.losses import center_focal_loss, long_box_factor
-
-    bus = [-10.0, 0.0, 1.5, 12.0, 2.5, 3.2, 0.0]
-    car = [10.0, 0.0, 0.8, 4.4, 1.9, 1.6, 0.0]
-    coords = torch.cat([_all_cells_near(-10.0, 0.0, 6.5), _all_cells_near(10.0, 0.0, 3.0)])
-    valid = torch.ones(len(coords), dtype=torch.bool)
-    both = build_targets(GRID, coords, valid, torch.tensor([bus, car]), torch.tensor([0, 0]), 0.32)
-    factor = long_box_factor(both, 3.0)
-    xy = token_centres(GRID, coords)
-    on_bus = both.regression_weight > 0
-    on_bus &= xy[:, 0] < 0
-    assert on_bus.any() and (factor[on_bus] == 3.0).all() and (factor[xy[:, 0] > 0] == 1.0).all()
-    logits = torch.full((len(coords), len(GRID.class_names)), -2.0)  # p = 0.12 everywhere
-    plain = center_focal_loss(logits, both.heatmap, valid.float())
-    weighted = center_focal_loss(logits, both.heatmap, valid.float(), pos_weight=factor)
-    peaks = both.heatmap[:, 0] == 1.0
-    assert int(peaks.sum()) == 2
-    pos = float(-torch.log(torch.sigmoid(torch.tensor(-2.0))) * (1 - torch.sigmoid(torch.tensor(-2.0))) ** 2)
-    torch.testing.assert_close(weighted - plain, torch.tensor(2 * pos / 2), rtol=1e-4, atol=1e-5)
-    only_car = build_targets(GRID, coords, valid, torch.tensor([car]), torch.tensor([0]), 0.32)
-    assert (long_box_factor(only_car, 3.0) == 1.0).all()
