@@ -7,8 +7,10 @@
 # again from the shipped weights.
 set -euo pipefail
 mkdir -p runs/lef_sparse
+# it starts from the release before the real-time pair (commit d4fbd5b), which git history keeps
+git show d4fbd5b:model_src/lef_model/weights/lef.pt > runs/lef_sparse/release_lef.pt
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
-lef train -o runs/lef_sparse --init model_src/lef_model/weights/lef.pt --seed 14 --steps 2500 --lr 5e-4 \
+lef train -o runs/lef_sparse --init runs/lef_sparse/release_lef.pt --seed 14 --steps 2500 --lr 5e-4 \
   --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 2 --diffusion-sparse --stage-blocks 0,1,1,1
 # shipped at the timed constants, then scored as the model card scores:
 lef ship --checkpoint runs/lef_sparse/last.pt -o runs/lef_sparse/shipped.pt --diffusion-seeds 1024 \

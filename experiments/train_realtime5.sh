@@ -4,7 +4,8 @@
 # rate, 5e-4, with a moving average of the weights (--ema 0.999), one thread: about 2 h 50 min of one core,
 # over two sessions (it resumes from runs/rt5/lef/last.pt). A copy of the average is shipped every 500 steps
 # (runs/rt5/curve/) for a learning curve. At the end the average is shipped at 1,024 seeds / 4,096 cells and
-# scored with the model card's command; that shipped average is kept as checkpoints/lef_rt5/shipped.pt
+# scored with the model card's command; that shipped average is what ships (model_src/lef_model/weights/lef.pt; it was
+# checkpoints/lef_rt5/shipped.pt until then)
 # (the run is done: its resumable state is gone from the repository, in git history at b0ca6af).
 set -euo pipefail
 R=runs/rt5/lef

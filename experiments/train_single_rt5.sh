@@ -5,14 +5,18 @@
 # the same graph (the 9 x 9 lattice diffusion, one stride-2 block; the fusion options do not apply), the same
 # sensors and world, a moving average (--ema 0.999), one thread. A copy of the average is shipped every
 # 2,500 steps (runs/single_rt5/curve/). Resumable: a second call goes on from runs/single_rt5/last.pt, or
-# from checkpoints/single_rt5/ when the repository carries its state. At the end it ships at 1,024 seeds /
+# from its state at step 7,750 in git history (b247eea:checkpoints/single_rt5/). At the end it ships at 1,024 seeds /
 # 4,096 cells and scores with the model card's command.
 set -euo pipefail
 R=runs/single_rt5
 mkdir -p $R $R/curve
-if [ ! -f $R/last.pt ] && [ -f checkpoints/single_rt5/last.pt ]; then cp checkpoints/single_rt5/* $R/; fi
+if [ ! -f $R/last.pt ]; then  # the run's state at step 7,750, the repository's checkpoint until it shipped
+  for f in last.pt train_config.json; do git show b247eea:checkpoints/single_rt5/$f > $R/$f; done
+fi
+# it starts from the release before the real-time pair (commit d4fbd5b), which git history keeps
+git show d4fbd5b:model_src/lef_model/weights/lef_single.pt > $R/release_single.pt
 S=sim64,sim64,sim64,av2_2x_vlp32c,hdl64e,hdl32e
-lef train -o $R --fusion none --init model_src/lef_model/weights/lef_single.pt --seed 20 --steps 15000 --lr 5e-4 \
+lef train -o $R --fusion none --init $R/release_single.pt --seed 20 --steps 15000 --lr 5e-4 \
   --ema 0.999 --rotate-share 0.5 --sensors $S --parked-rows 0.3 --threads 1 --diffusion-sparse \
   --stage-blocks 0,1,1,1 &
 TRAIN=$!

@@ -180,9 +180,10 @@ class ModelConfig:
 
 
 # The graph constants without weights that ship, chosen after training (docs/performance.md): `lef ship`
-# writes them into the shipped checkpoint's config unless told otherwise. Training keeps the ModelConfig
-# defaults (on its 51.2 m crops, 1,024 seeds and 4,096 new cells do not overflow).
-SHIP_DEFAULTS = {"diffusion_seeds": 2048, "diffusion_capacity": 8192, "iou_alpha": (0.25, 0.25, 0.25)}
+# writes them into the shipped checkpoint's config unless told otherwise. The voxel diffusion ships at the
+# constants it trained with (1,024 seeds, 4,096 new cells: 2,048 / 8,192 read lower on the real-time
+# graph), so it has none here; `lef ship --diffusion-seeds/--diffusion-capacity` changes them.
+SHIP_DEFAULTS = {"iou_alpha": (0.25, 0.25, 0.25)}
 
 
 def default_config(**overrides) -> ModelConfig:

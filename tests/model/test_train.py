@@ -115,7 +115,6 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
 
     plain = load_checkpoint(tmp_path / "plain.pt")[0].cfg
     assert {k: getattr(plain, k) for k in SHIP_DEFAULTS} == SHIP_DEFAULTS
-    assert (trained.cfg.diffusion_seeds, trained.cfg.diffusion_capacity) != (2048, 8192)
     ship(tmp_path / "last.pt", tmp_path / "lean.pt", diffusion_seeds=256, diffusion_capacity=1024)
     lean = load_checkpoint(tmp_path / "lean.pt")[0].cfg
     assert (lean.diffusion_seeds, lean.diffusion_capacity, lean.refine) == (256, 1024, trained.cfg.refine)

@@ -178,9 +178,9 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
                    "(no weights, so it turns on for any model; default: the checkpoint's, off for models "
                    "from before it)")
     p.add_argument("--diffusion-seeds", type=COUNT, default=None,
-                   help="foreground tokens the voxel diffusion grows from (default: SHIP_DEFAULTS's)")
+                   help="foreground tokens the voxel diffusion grows from (default: the checkpoint's)")
     p.add_argument("--diffusion-capacity", type=COUNT, default=None,
-                   help="new cells the voxel diffusion may add a frame (default: SHIP_DEFAULTS's; fewer "
+                   help="new cells the voxel diffusion may add a frame (default: the checkpoint's; fewer "
                    "is faster and may cost accuracy: docs/performance.md)")
     p.add_argument("--max-pillars", type=COUNT, default=None,
                    help="the pillar capacity P, an input shape of the graph (default: the checkpoint's)")

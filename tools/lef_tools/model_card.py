@@ -33,10 +33,14 @@ SOURCES = {
 INTRO = """\
 LEF (Late-to-Early temporal Fusion, He et al., IROS 2023) for CPUs: one stateless per-frame ONNX graph
 whose foreground state the runtime feeds back frame after frame, beside the single-frame model of the
-same backbone that it was fine-tuned from. Both were trained in this project's simulated LiDAR world
-(docs/architecture.md), never on real data. The recipe, as it ran (about 15.5 hours on 2 CPU cores):
-`bash experiments/train_shipped.sh && bash experiments/train_ax3.sh`, then `lef ship` and `lef export`
-(README, Development).
+same backbone at the same training budget. Both were trained in this project's simulated LiDAR world
+(docs/architecture.md), never on real data. The recipe, as it ran: the release before them (about 15.5
+hours on 2 CPU cores: `bash experiments/train_shipped.sh && bash experiments/train_ax3.sh`), then the
+real-time graph (docs/performance.md, "Real time"), 15,000 steps more for each model: the LEF by `bash
+experiments/train_realtime.sh`, `train_realtime3.sh` and `train_realtime5.sh` (about 4.7 hours of one
+core), the single-frame model by `bash experiments/train_single_rt5.sh` (about 3.7 hours of one core,
+beside the LEF), then `bash experiments/ship_realtime.sh` (ship, export, golden fixtures, every file this
+card is made from).
 
 **Intended use.** 3D boxes of vehicles, pedestrians and cyclists within ±51.2 m of a LiDAR on a vehicle,
 at 10 Hz, on a CPU. **Limits.** The real frames below are few (8 sweeps, 25 vehicles) and show that
