@@ -223,7 +223,9 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
     """Copy into `model` the weights of the checkpoint at `path` that it shares by name; returns the names
     of the model's weights left as initialised. A checkpoint whose shared weights differ in shape (another
     width) or that shares none is refused. Another diffusion kernel is not another width: the offsets
-    the two kernels share (the centre k x k of the larger) are copied, the rest keep their initial values."""
+    the two kernels share (the centre k x k of the larger) are copied, the rest keep their initial values.
+    Other point channels are not either: the pillar net's columns are matched by name, and a channel the
+    source lacks (point stacking's time lag) starts at zero."""
     source_model = load_checkpoint(path)[0]
     source, own = source_model.state_dict(), model.state_dict()
     taken = {k: v for k, v in source.items() if k in own}
@@ -232,6 +234,11 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
             and taken[offset].shape[1] == own[offset].shape[1]:  # another kernel of the same width
         taken[offset] = _shared_offsets(taken[offset], source_model.diffusion.offsets, own[offset],
                                         model.diffusion.offsets)
+    pillar = "pillars.linear.weight"
+    if pillar in taken and taken[pillar].shape[0] == own[pillar].shape[0] \
+            and taken[pillar].shape != own[pillar].shape:  # other point channels (stacking's time lag)
+        taken[pillar] = _shared_columns(taken[pillar], source_model.cfg.grid.point_features, own[pillar],
+                                        model.cfg.grid.point_features)
     ratio = source_model.cfg.head_stride / model.cfg.head_stride
     if ratio != 1.0:  # the box offsets dx, dy are in cells of the head's grid
         for name in ("heads.regression.3.weight", "heads.regression.3.bias"):
@@ -244,6 +251,25 @@ def initialise_from(model: LEF, path: str | Path) -> list[str]:
         raise InputError("init", f"a checkpoint of the same widths as the model ({path})", got)
     model.load_state_dict(taken, strict=False)
     return sorted(set(own) - set(taken))
+
+
+def _pillar_columns(point_features: tuple[str, ...]) -> list[str]:
+    """The names of the pillar net's input columns (`PillarFeatureNet`): the point channels after x, y,
+    then the offsets to the pillar's mean and centre."""
+    return [*point_features[2:], "x-mean", "y-mean", "z-mean", "x-centre", "y-centre"]
+
+
+def _shared_columns(source: torch.Tensor, source_features: tuple[str, ...], own: torch.Tensor,
+                    own_features: tuple[str, ...]) -> torch.Tensor:
+    """The pillar net's first weight (C, in) for `own_features`, each column the source's of the same
+    name; a channel the source lacks (stacking's time lag) starts at zero, so the model starts as the
+    source on the same points."""
+    out = torch.zeros_like(own)
+    columns = {name: i for i, name in enumerate(_pillar_columns(source_features))}
+    for i, name in enumerate(_pillar_columns(own_features)):
+        if name in columns:
+            out[:, i] = source[:, columns[name]]
+    return out
 
 
 def _shared_offsets(source: torch.Tensor, source_offsets: list, own: torch.Tensor, own_offsets: list

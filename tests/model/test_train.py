@@ -368,3 +368,26 @@ def test_a_run_from_before_the_box_refinement_resumes_with_it_on(tmp_path):
     other = _tiny_train_config(3)
     with pytest.raises(ValueError, match="another model config"):
         train(replace(other, model=replace(other.model, heading="sincos")), tmp_path)
+
+
+def test_point_stacking_starts_from_the_single_frame_weights_with_its_time_lag_channel_at_zero(tmp_path):
+    """--init across point channels: the stacking model (x, y, z, intensity, time lag) takes every pillar
+    net column of the single-frame model by name, its time-lag column starts at zero, and so on points
+    whose lag is 0 it gives the single-frame model's pillar features."""
+    from lef_model.config import variant_config
+    from lef_model.train import initialise_from
+
+    single = LEF(small_config("none"))
+    save_checkpoint(tmp_path / "single.pt", single)
+    stacking = LEF(variant_config("early_to_early", small_config("none")))
+    initialise_from(stacking, tmp_path / "single.pt")
+    w, w1 = stacking.pillars.linear.weight, single.pillars.linear.weight
+    assert w.shape[1] == w1.shape[1] + 1
+    assert torch.equal(w[:, 2], torch.zeros_like(w[:, 2]))
+    assert torch.equal(w[:, :2], w1[:, :2]) and torch.equal(w[:, 3:], w1[:, 2:])
+    points = torch.randn(6, 4, 4)
+    coords = torch.tensor([[5, 5], [5, 6], [7, 1], [2, 2], [3, 9], [8, 8]])
+    count, rows = torch.full((6,), 4), torch.arange(6)
+    lagged = torch.cat([points, torch.zeros(6, 4, 1)], dim=2)
+    torch.testing.assert_close(stacking.pillars(lagged, rows, count, coords),
+                               single.pillars(points, rows, count, coords))

@@ -71,9 +71,40 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
     assert "## renamed" in rewritten and "Table X: a claim" in rewritten and "## everything" not in rewritten
     with pytest.raises(InputError, match="'train'"):
         rewrite_tables(_plan(tmp_path, train={**TINY_TRAIN, "steps": 3}), out)
-    again = run_plan(_plan(tmp_path), out)
-    assert all(s["steps_trained_this_call"] == 0 for r in again["runs"].values() for s in r["seeds"].values())
+    trained = []
+    again = run_plan(_plan(tmp_path), out, on_step=lambda step, last, losses: trained.append(step))
+    assert trained == [] and again["runs"] == results["runs"]  # the stored scores, nothing trained again
     assert (out / "RESULTS.md").read_text().splitlines()[:5] == markdown.splitlines()[:5]
+
+
+def test_a_second_call_keeps_the_scored_runs_without_their_folders_and_resumes_the_one_under_way(tmp_path):
+    """The plan's state is results.json and the folder of the run under way: a scored run's folder may be
+    deleted, an unscored run's checkpoint resumes at its step, and the learning curve's part-way scores
+    (eval "curve_steps") are made once, at their step, and kept."""
+    import shutil
+
+    runs = [{"name": "single", "fusion": "none"}, {"name": "lef", "fusion": "late_to_early"}]
+    train = {**TINY_TRAIN, "steps": 3}
+    evaluation = {"seeds": [0], "frames": 3, "curve_steps": [1]}
+    tables = [{"title": "t", "paper": "-", "columns": ["overall"], "runs": ["single", "lef"]}]
+    plan = _plan(tmp_path, runs=runs, train=train, eval=evaluation, tables=tables)
+    out = tmp_path / "out"
+    first = run_plan(plan, out)
+    for r in first["runs"].values():
+        assert set(r["seeds"]["0"]["curve"]) == {"1"} and r["seeds"]["0"]["steps_trained_this_call"] == 3
+    stored = json.loads((out / "results.json").read_text())
+    del stored["runs"]["lef"]  # as if the call had stopped during lef: single scored, lef's folder at step 2
+    (out / "results.json").write_text(json.dumps(stored))
+    shutil.rmtree(out / "runs" / "single-seed0")
+    lef_folder = out / "runs" / "lef-seed0"
+    checkpoint = torch.load(lef_folder / "last.pt", weights_only=True)
+    checkpoint["step"] = 2
+    torch.save(checkpoint, lef_folder / "last.pt")
+    trained = []
+    again = run_plan(plan, out, on_step=lambda step, last, losses: trained.append(step))
+    assert trained == [3]  # lef's last step only; single neither trained nor scored again
+    assert again["runs"]["single"] == first["runs"]["single"]
+    assert again["runs"]["lef"]["seeds"]["0"]["curve"] == first["runs"]["lef"]["seeds"]["0"]["curve"]
 
 
 def test_plans_with_unknown_runs_columns_or_training_seeds_are_refused(tmp_path):
@@ -131,3 +162,23 @@ def test_without_calibration_the_history_ignores_the_ego_motion():
             b = model(frame_inputs(model.cfg, pts, state, moved, 0.1))["boxes"]
         outs[calibration] = (a - b).abs().max().item()
     assert outs[True] > 1e-4 and outs[False] == 0.0
+
+
+def test_the_real_time_plan_starts_every_variant_from_the_shipped_single_frame_weights():
+    """experiments/ablations_rt.json: the shipped architecture for every run, the same start and budget,
+    the LEF variants' fusion on the history's sets as shipped, and each variant builds from those weights."""
+    from pathlib import Path
+
+    from lef_model.model import LEF
+    from lef_model.train import initialise_from
+
+    root = Path(__file__).resolve().parents[2]
+    plan = load_plan(root / "experiments" / "ablations_rt.json")
+    for run in plan["runs"]:
+        cfg = train_config(plan, run, 0)
+        assert cfg.model.stage_blocks == (0, 1, 1, 1) and cfg.model.diffusion_sparse
+        assert cfg.init == "model_src/lef_model/weights/lef_single.pt" and cfg.steps == plan["train"]["steps"]
+        assert cfg.model.fusion_history_sets == (cfg.model.fusion == "late_to_early")
+        fresh = initialise_from(LEF(cfg.model), root / cfg.init)
+        assert all(name.startswith("fusion.") for name in fresh), run["name"]
+    assert {len(r.get("seeds", [0])) for r in plan["runs"] if r["name"] in plan["tables"][0]["runs"]} == {2}

@@ -13,7 +13,10 @@ A plan (JSON, see experiments/ablations.json) holds:
   "tables": [{"title", "paper", "runs", "columns"}]: which runs a table compares, and on what
           ("overall", "large", "medium", "small", "speed", "history", "tokens"; any but "tokens" with
           the suffix "@lenient": the same, scored at "lenient_iou").
-Training resumes where a run folder already holds a finished checkpoint, so an interrupted plan goes on.
+  "eval" may also give "curve_steps": steps at which every run is also scored part-way (a learning curve,
+          to show where the ordering of the variants settles).
+A second call goes on where the first stopped: the runs it already scored (results.json, same plan) are
+kept without their folders, and a run folder's checkpoint resumes its training.
 """
 
 from __future__ import annotations
@@ -77,8 +80,9 @@ def model_config(plan: dict, run: dict) -> ModelConfig:
 
 def train_config(plan: dict, run: dict, seed: int) -> TrainConfig:
     values = {**plan.get("train", {}), **run.get("train", {})}
-    if "crop_coarse" in values:
-        values["crop_coarse"] = tuple(values["crop_coarse"])
+    for key in ("crop_coarse", "sensors"):
+        if key in values:
+            values[key] = tuple(values[key])
     return TrainConfig(model=model_config(plan, run), seed=seed, **values)
 
 
@@ -163,10 +167,14 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
     seeds, frames, histories = ev["seeds"], ev["frames"], ev.get("histories", [])
     needs_history = {name for t in plan["tables"] for col in t["columns"]
                      if col.removesuffix(LENIENT) == "history" for name in t["runs"]}
+    stored = _stored_runs(plan, out / "results.json")
     results: dict = {"plan": plan, "runs": {}}
     for run in plan["runs"]:
         entry = results["runs"].setdefault(run["name"], {"seeds": {}})
         for seed in run.get("seeds", [0]):
+            if str(seed) in stored.get(run["name"], {}):  # scored by an earlier call: its folder may be gone
+                entry["seeds"][str(seed)] = stored[run["name"]][str(seed)]
+                continue
             began, steps = time.monotonic(), []
 
             def counted(step: int, last: int, losses: dict, steps: list = steps) -> None:
@@ -174,12 +182,23 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
                 if on_step is not None:
                     on_step(step, last, losses)
 
+            lenient = ev.get("lenient_iou")
+            folder = run_folder(out, run, seed)
+            curve_file = folder / "curve.json"  # the part-way scores, kept as they are made
+            curve = json.loads(curve_file.read_text()) if curve_file.is_file() else {}
+            for at in ev.get("curve_steps", []):  # the learning curve: scored part-way, then trained on
+                if str(at) in curve or _trained_steps(folder) > at:
+                    continue
+                ckpt = train(replace(train_config(plan, run, seed), stop_step=at), folder, on_step=counted)
+                curve[str(at)] = _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
+                                                              progress=progress))
+                curve_file.write_text(json.dumps(curve, indent=2))
             ckpt = train_run(plan, run, seed, out, counted)
             trained_s = time.monotonic() - began
-            lenient = ev.get("lenient_iou")
             scores = {"train_seconds_this_call": trained_s, "steps_trained_this_call": len(steps),
                       "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
-                                                           progress=progress))}
+                                                           progress=progress)),
+                      **({"curve": curve} if curve else {})}
             if run["name"] in needs_history:
                 start, stride = max(histories, default=0), ev.get("stride", 1)
                 scores["by_history"] = {
@@ -190,6 +209,25 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
             (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "RESULTS.md").write_text(format_tables(results))
     return results
+
+
+def _trained_steps(folder: Path) -> int:
+    """The step of the run folder's checkpoint (0: none yet)."""
+    path = folder / "last.pt"
+    return int(load_checkpoint(path)[1]["step"]) if path.is_file() else 0
+
+
+def _stored_runs(plan: dict, path: Path) -> dict[str, dict]:
+    """The scores an earlier call of the same plan stored in `path`, by run name and training seed: those
+    of the runs whose definition, and the plan's model, train and eval, are unchanged (else none)."""
+    if not path.is_file():
+        return {}
+    earlier = json.loads(path.read_text())
+    if any(plan.get(key) != earlier["plan"].get(key) for key in ("model", "train", "eval")):
+        return {}
+    defined = {run["name"]: run for run in earlier["plan"]["runs"]}
+    return {run["name"]: earlier["runs"].get(run["name"], {}).get("seeds", {}) for run in plan["runs"]
+            if defined.get(run["name"]) == run}
 
 
 def rewrite_tables(plan_path: str | Path, out_dir: str | Path) -> dict:
