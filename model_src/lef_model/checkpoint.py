@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -51,6 +52,19 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
     return model.eval(), ckpt
 
 
+def at_shipped_capacities(model: LEF) -> LEF:
+    """The same weights in a model with the capacities that ship (config.SHIP_DEFAULTS: the pillar
+    capacity, the coarse strides' token capacities, the diffusion's new cells), none of which has weights:
+    a training checkpoint scored as `lef ship` would write it, its IoU alpha and the rest its own."""
+    cfg = model.cfg
+    shipped = replace(cfg, coarse_capacity=tuple(SHIP_DEFAULTS["coarse_capacity"]),
+                      diffusion_capacity=int(SHIP_DEFAULTS["diffusion_capacity"]),
+                      grid=replace(cfg.grid, max_pillars=int(SHIP_DEFAULTS["max_pillars"])))
+    out = LEF(shipped)
+    out.load_state_dict(model.state_dict())
+    return out.train(model.training)
+
+
 def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None = None,
          refine: bool | None = None, diffusion_seeds: int | None = None,
          diffusion_capacity: int | None = None, max_pillars: int | None = None,
@@ -70,8 +84,10 @@ def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None 
     changes = {"iou_alpha": None if iou_alpha is None else tuple(iou_alpha),
                "refine": None if refine is None else bool(refine),
                "diffusion_seeds": diffusion_seeds, "diffusion_capacity": diffusion_capacity,
-               "coarse_capacity": None if coarse_capacity is None else tuple(coarse_capacity)}
+               "coarse_capacity": None if coarse_capacity is None else tuple(coarse_capacity),
+               "max_pillars": max_pillars}
     changes = {k: SHIP_DEFAULTS.get(k) if v is None else v for k, v in changes.items()}
+    max_pillars = changes.pop("max_pillars")
     config = {**shipped["model_config"], **{k: v for k, v in changes.items() if v is not None}}
     if max_pillars is not None:
         config["grid"] = {**config["grid"], "max_pillars": int(max_pillars)}

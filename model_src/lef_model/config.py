@@ -180,10 +180,14 @@ class ModelConfig:
 
 
 # The graph constants without weights that ship, chosen after training (docs/performance.md): `lef ship`
-# writes them into the shipped checkpoint's config unless told otherwise. The voxel diffusion ships at the
-# constants it trained with (1,024 seeds, 4,096 new cells: 2,048 / 8,192 read lower on the real-time
-# graph), so it has none here; `lef ship --diffusion-seeds/--diffusion-capacity` changes them.
-SHIP_DEFAULTS = {"iou_alpha": (0.25, 0.25, 0.25)}
+# writes them into the shipped checkpoint's config unless told otherwise. The models train on crops, at
+# 12,288 pillars, 4,096 / 2,048 / 1,024 tokens at strides 2 / 4 / 8 and 4,096 diffusion cells; a whole
+# simulated frame fills the pillar capacity (the far objects go) and the stride-2 one (the long vehicles
+# lose cells), and real frames fill those and the diffusion's: the release ships with room for them
+# (16,384 pillars, 6,144 / 2,048 / 1,024 tokens, 6,144 new cells), at 1.03-1.07x the time. The diffusion
+# keeps the 1,024 seeds it trained with (2,048 read lower on the real-time graph).
+SHIP_DEFAULTS = {"iou_alpha": (0.25, 0.25, 0.25), "max_pillars": 16384, "coarse_capacity": (6144, 2048, 1024),
+                 "diffusion_capacity": 6144}
 
 
 def default_config(**overrides) -> ModelConfig:

@@ -29,9 +29,6 @@ class Targets:
         return Targets(*(getattr(self, f.name).to(device) for f in fields(self)))
 
 
-STRETCH_MIN_LENGTH = 7.0  # metres: only longer boxes have their heatmap stretched along them
-
-
 def token_centres(grid: Grid, coords: Tensor) -> Tensor:
     """(T, 2) cell centres x, y in metres."""
     v = grid.voxel_size
@@ -46,12 +43,12 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
 
     boxes (G, 7) and labels (G,) in the current vehicle frame. Each box's heatmap is a Gaussian with
     sigma = max(sigma_min, min(l, w) / 4) around its centre; with `length_sigma_divisor` n > 0 it is
-    stretched along the box's length to max(sigma, l / n) where the box is longer than STRETCH_MIN_LENGTH
-    (buses and trucks, not cars; at n = 12 no shorter box would be stretched anyway), so that a long body
-    whose centre is hard to place along it is not trained as background a metre from the peak. The valid
-    token nearest to a centre inside the grid is the positive (value 1), so a centre in an empty cell still
-    has a peak; a box whose centre lies outside the grid (a training crop cutting a long vehicle) has no
-    peak, but its tokens are foreground and regress it.
+    stretched along the box's length to max(sigma, l / n), which changes only boxes longer than about
+    n / 4 of their width (n = 12: buses and trucks, not cars), so that a long body whose centre is hard to
+    place along it is not trained as background a metre from the peak. The valid token nearest to a
+    centre inside the grid is the positive (value 1), so a centre in an empty cell still has a peak; a box
+    whose centre lies outside the grid (a training crop cutting a long vehicle) has no peak, but its
+    tokens are foreground and regress it.
 
     Regression: tokens whose Gaussian value is >= 0.5 regress the box with the largest value there,
     weighted by that value. Every token inside a box also regresses it (the box with the largest Gaussian
@@ -79,10 +76,7 @@ def build_targets(grid: Grid, coords: Tensor, valid: Tensor, boxes: Tensor, labe
 
     dist2 = (d**2).sum(-1)  # (T, G)
     sigma = torch.clamp(torch.minimum(boxes[:, 3], boxes[:, 4]) / 4, min=sigma_min)
-    sigma_l = sigma
-    if length_sigma_divisor > 0:  # buses and trucks only (with n = 12 no shorter box reaches the stretch)
-        stretched = torch.maximum(sigma, boxes[:, 3] / length_sigma_divisor)
-        sigma_l = torch.where(boxes[:, 3] > STRETCH_MIN_LENGTH, stretched, sigma)
+    sigma_l = torch.maximum(sigma, boxes[:, 3] / length_sigma_divisor) if length_sigma_divisor > 0 else sigma
     gauss = torch.exp(-local_x**2 / (2 * sigma_l**2) - local_y**2 / (2 * sigma**2)) * valid[:, None]  # (T, G)
     nearest = torch.where(valid[:, None], dist2, torch.full_like(dist2, 1e9)).argmin(dim=0)  # (G,)
     in_grid = ((boxes[:, 0] >= grid.x_min) & (boxes[:, 0] < grid.x_max) & (boxes[:, 1] >= grid.y_min)

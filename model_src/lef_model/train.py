@@ -27,6 +27,7 @@ from .targets import build_targets
 from .train_config import TrainConfig
 
 TRAIN_SEED_BASE = 1_000_000  # training sequences use seeds from here on; validation uses seeds below it
+LENGTH_SIGMA_DIVISOR = 12.0  # "long" targets: the heatmap's sigma along a box is at least its length / 12
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -167,7 +168,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, resume: bool = True, on_step: S
                 indices = indices[-1:]
             out, last = unroll(net, sampler.passes(indices, centre, yaw), grid, device)
             losses = frame_loss(crop_cfg, out, torch.from_numpy(last.boxes), torch.from_numpy(last.labels),
-                                cfg.length_sigma_divisor if cfg.targets == "long" else 0.0, cfg.corner_weight,
+                                LENGTH_SIGMA_DIVISOR if cfg.targets == "long" else 0.0, cfg.corner_weight,
                                 device)
             (losses["loss"] / cfg.accumulate).backward()
             for k, v in losses.items():

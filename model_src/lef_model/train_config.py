@@ -73,9 +73,6 @@ class TrainConfig:
                           "foreground, with no heatmap peak), and the heatmap is stretched along buses and "
                           "trucks (targets.build_targets); round: the targets before (centre-in-crop boxes, "
                           "round heatmaps)")
-    length_sigma_divisor: float = option(12.0, parse=number(float, 0.0, low_open=True),
-                                         help="with --targets long, the heatmap's sigma along a box is at "
-                                         "least its length / this (buses and trucks only)")
     rotate: float = option(180.0, parse=number(float, 0.0, 180.0),
                            help="turn each training crop by a yaw drawn in +-this many degrees about its "
                            "centre (the simulated vehicles mostly point along the ego's axis; 0: no turn)")

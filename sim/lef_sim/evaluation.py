@@ -137,6 +137,9 @@ def frame_stats(diagnostics: Sequence[Diagnostics], detection_counts: Sequence[i
         "resets": {"count": sum(reasons.values()), "reasons": reasons},
         "history_tokens_per_frame": spread([d.history_size for d in diagnostics]),
         "pillars_per_frame": spread([d.pillars for d in diagnostics]),
+        # non-empty pillars beyond the pillar capacity P (the far field), and how often
+        "pillars_dropped_per_frame": spread([d.pillars_dropped for d in diagnostics]),
+        "pillar_overflow_frames": sum(d.pillars_dropped > 0 for d in diagnostics),
         "points_per_frame": spread([d.points_in for d in diagnostics]),
         # cells the voxel diffusion wanted beyond its capacity (left without a token), and how often
         "diffusion_overflow_per_frame": spread([d.diffusion_overflow for d in diagnostics]),
@@ -186,6 +189,9 @@ def format_stats(stats: dict) -> str:
     ]
     lines.append(f"{'ego zones dropped':<24}{stats['ego_boxes_dropped']} boxes, "
                  f"{stats['ego_points_dropped']} points")
+    c = stats["pillars_dropped_per_frame"]
+    lines.append(f"{'pillar overflow':<24}{stats['pillar_overflow_frames']} frames, "
+                 f"mean {number(c['mean'])} pillars (max {number(c['max'], 0)})")
     o = stats["diffusion_overflow_per_frame"]
     lines.append(f"{'diffusion overflow':<24}{stats['diffusion_overflow_frames']} frames, "
                  f"mean {number(o['mean'])} cells (max {number(o['max'], 0)})")

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from lef_runtime.contract import CONTRACT_VERSION
+from lef_runtime.detector import Detector
 from lef_runtime.errors import InputError
 from lef_runtime.geometry import yaw_pose
 from lef_runtime.io.mcap_out import McapWriter
@@ -224,6 +225,10 @@ def test_eval_json_on_one_seed_has_per_class_results_and_the_settings(small_onnx
     assert report["settings"]["seeds"] == [3] and report["settings"]["frames"] == 3
     assert [s["seed"] for s in report["sequences"]] == [3]
     assert 0 <= report["sequences"][0]["diffusion_overflow_frames"] <= 3  # how often diffusion overflowed
+    seq, capacity = report["sequences"][0], Detector(small_onnx).grid.max_pillars
+    assert seq["pillars_per_frame"]["max"] <= capacity  # a frame over the capacity is reported, not hidden
+    assert (seq["pillar_overflow_frames"] > 0) == (seq["pillars_per_frame"]["max"] == capacity)
+    assert (seq["pillar_overflow_frames"] > 0) == (seq["pillars_dropped_per_frame"]["max"] > 0)
     assert json.loads(out.read_text()) == report
 
 

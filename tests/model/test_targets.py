@@ -133,8 +133,6 @@ def test_long_targets_stretch_the_heatmap_along_a_bus_but_not_a_car():
     assert heat(bus, 12.0, 0.0, 1.0) == pytest.approx(heat(bus, 0.0, 0.0, 1.0), rel=0.05)  # cells 0.16 m off
     for x, y in ((0.5, 0.0), (1.0, 0.3), (0.0, 0.6)):
         assert heat(car, 12.0, x, y) == heat(car, 0.0, x, y)
-        assert heat(car, 4.0, x, y) == heat(car, 0.0, x, y)  # a car is never stretched, whatever the divisor
-    assert 0.85 < heat(bus, 4.0, 1.5, 0.0) < 0.9  # exp(-1.5^2 / (2 * 3^2)) = 0.88
 
 
 def test_a_box_whose_centre_lies_outside_the_grid_is_foreground_and_regressed_without_a_peak():

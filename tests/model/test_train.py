@@ -114,7 +114,9 @@ def test_the_shipped_file_drops_the_optimiser_keeps_the_weights_and_takes_the_ch
     )
 
     plain = load_checkpoint(tmp_path / "plain.pt")[0].cfg
-    assert {k: getattr(plain, k) for k in SHIP_DEFAULTS} == SHIP_DEFAULTS
+    shipped_values = {k: plain.grid.max_pillars if k == "max_pillars" else getattr(plain, k)
+                      for k in SHIP_DEFAULTS}
+    assert shipped_values == SHIP_DEFAULTS
     ship(tmp_path / "last.pt", tmp_path / "lean.pt", diffusion_seeds=256, diffusion_capacity=1024)
     lean = load_checkpoint(tmp_path / "lean.pt")[0].cfg
     assert (lean.diffusion_seeds, lean.diffusion_capacity, lean.refine) == (256, 1024, trained.cfg.refine)
@@ -391,3 +393,27 @@ def test_point_stacking_starts_from_the_single_frame_weights_with_its_time_lag_c
     lagged = torch.cat([points, torch.zeros(6, 4, 1)], dim=2)
     torch.testing.assert_close(stacking.pillars(lagged, rows, count, coords),
                                single.pillars(points, rows, count, coords))
+
+
+def test_a_checkpoint_at_the_shipped_capacities_keeps_its_weights_and_below_them_its_outputs(small_model):
+    """`at_shipped_capacities` (what `lef ablate` scores with "shipped_capacities"): the capacities of
+    config.SHIP_DEFAULTS, the same weights, and on a frame that fills none of the capacities the same
+    boxes and next state (padding rows only)."""
+    import numpy as np
+    from lef_model.checkpoint import at_shipped_capacities
+    from lef_model.config import SHIP_DEFAULTS
+    from model_fixtures import frame_inputs, random_points
+
+    roomy = at_shipped_capacities(small_model)
+    assert (roomy.cfg.grid.max_pillars, roomy.cfg.coarse_capacity, roomy.cfg.diffusion_capacity) == (
+        SHIP_DEFAULTS["max_pillars"], SHIP_DEFAULTS["coarse_capacity"], SHIP_DEFAULTS["diffusion_capacity"])
+    assert small_model.cfg.grid.max_pillars < roomy.cfg.grid.max_pillars and not roomy.training
+    for (name, a), b in zip(small_model.state_dict().items(), roomy.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    points = random_points(np.random.default_rng(3), 40)  # 40 pillars: no stride over its capacity
+    with torch.no_grad():
+        small = small_model.step(frame_inputs(small_model.cfg, points))
+        large = roomy.step(frame_inputs(roomy.cfg, points))
+    assert bool(small["box_valid"].any()) and int(small["diffusion_overflow"][0]) == 0
+    for name, value in small.items():
+        assert torch.equal(value, large[name]), name

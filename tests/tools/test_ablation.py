@@ -182,3 +182,4 @@ def test_the_real_time_plan_starts_every_variant_from_the_shipped_single_frame_w
         fresh = initialise_from(LEF(cfg.model), root / cfg.init)
         assert all(name.startswith("fusion.") for name in fresh), run["name"]
     assert {len(r.get("seeds", [0])) for r in plan["runs"] if r["name"] in plan["tables"][0]["runs"]} == {2}
+    assert plan["eval"]["shipped_capacities"] is True  # scored as the models ship, not as they trained

@@ -14,7 +14,9 @@ A plan (JSON, see experiments/ablations.json) holds:
           ("overall", "large", "medium", "small", "speed", "history", "tokens"; any but "tokens" with
           the suffix "@lenient": the same, scored at "lenient_iou").
   "eval" may also give "curve_steps": steps at which every run is also scored part-way (a learning curve,
-          to show where the ordering of the variants settles).
+          to show where the ordering of the variants settles), and "shipped_capacities": true, to score
+          every checkpoint at the capacities that ship (config.SHIP_DEFAULTS) rather than those it
+          trained with.
 A second call goes on where the first stopped: the runs it already scored (results.json, same plan) are
 kept without their folders, and a run folder's checkpoint resumes its training.
 """
@@ -29,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 from lef_model.backend import TorchBackend
-from lef_model.checkpoint import load_checkpoint
+from lef_model.checkpoint import at_shipped_capacities, load_checkpoint
 from lef_model.config import ModelConfig, default_config, variant_config
 from lef_model.train import StepCallback, TrainConfig, train
 from lef_runtime.errors import InputError
@@ -97,17 +99,21 @@ def train_run(plan: dict, run: dict, seed: int, out_dir: Path, on_step: StepCall
 
 def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history: int | None = None,
                         stride: int = 1, start: int = 0, lenient_iou: list[float] | None = None,
-                        progress: Progress = quiet) -> dict:
+                        progress: Progress = quiet, shipped_capacities: bool = False) -> dict:
     """Score a checkpoint on the validation sequences, through the runtime's loops (`Detector`,
     `StackingDetector`) on the PyTorch model, at SCORE_THRESHOLD and without NMS, as the tables ran.
 
     history None: the loop over whole sequences (stacking: its trained number of frames).
     history h: frame t is scored after exactly h earlier frames: LEF runs t-h..t from an empty state,
     stacking stacks t-h..t, single frame ignores it. Scored frames: start, start + stride, ...
+    shipped_capacities: the model at the capacities that ship (`at_shipped_capacities`), not those it
+    trained with.
     Returns {"results": metrics.evaluate(...), "lenient": the same at `lenient_iou` (or None),
     "history_tokens": mean per scored frame, "seconds"}.
     """
     model, _ = load_checkpoint(checkpoint)
+    if shipped_capacities:
+        model = at_shipped_capacities(model)
     cfg = model.cfg
     options = {"score_threshold": SCORE_THRESHOLD, "nms_iou": None}
     if cfg.fusion == "early_to_early" and history is not None and start < history:
@@ -182,7 +188,7 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
                 if on_step is not None:
                     on_step(step, last, losses)
 
-            lenient = ev.get("lenient_iou")
+            lenient, shipped = ev.get("lenient_iou"), bool(ev.get("shipped_capacities", False))
             folder = run_folder(out, run, seed)
             curve_file = folder / "curve.json"  # the part-way scores, kept as they are made
             curve = json.loads(curve_file.read_text()) if curve_file.is_file() else {}
@@ -191,19 +197,19 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
                     continue
                 ckpt = train(replace(train_config(plan, run, seed), stop_step=at), folder, on_step=counted)
                 curve[str(at)] = _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
-                                                              progress=progress))
+                                                              progress=progress, shipped_capacities=shipped))
                 curve_file.write_text(json.dumps(curve, indent=2))
             ckpt = train_run(plan, run, seed, out, counted)
             trained_s = time.monotonic() - began
             scores = {"train_seconds_this_call": trained_s, "steps_trained_this_call": len(steps),
                       "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
-                                                           progress=progress)),
+                                                           progress=progress, shipped_capacities=shipped)),
                       **({"curve": curve} if curve else {})}
             if run["name"] in needs_history:
                 start, stride = max(histories, default=0), ev.get("stride", 1)
                 scores["by_history"] = {
                     str(h): _summary(evaluate_checkpoint(ckpt, seeds, frames, h, stride, start, lenient,
-                                                         progress))
+                                                         progress, shipped))
                     for h in histories}
             entry["seeds"][str(seed)] = scores
             (out / "results.json").write_text(json.dumps(results, indent=2))

@@ -180,12 +180,15 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
     p.add_argument("--diffusion-seeds", type=COUNT, default=None,
                    help="foreground tokens the voxel diffusion grows from (default: the checkpoint's)")
     p.add_argument("--diffusion-capacity", type=COUNT, default=None,
-                   help="new cells the voxel diffusion may add a frame (default: the checkpoint's; fewer "
-                   "is faster and may cost accuracy: docs/performance.md)")
+                   help="new cells the voxel diffusion may add a frame (default: "
+                   "lef_model.config.SHIP_DEFAULTS's, what ships; fewer is faster and may cut cells: "
+                   "docs/performance.md)")
     p.add_argument("--max-pillars", type=COUNT, default=None,
-                   help="the pillar capacity P, an input shape of the graph (default: the checkpoint's)")
+                   help="the pillar capacity P, an input shape of the graph (default: "
+                   "lef_model.config.SHIP_DEFAULTS's, what ships)")
     p.add_argument("--coarse-capacity", type=_counts(3), default=None, metavar="N,N,N",
-                   help="the backbone's token capacity at strides 2, 4 and 8 (default: the checkpoint's)")
+                   help="the backbone's token capacity at strides 2, 4 and 8 (default: "
+                   "lef_model.config.SHIP_DEFAULTS's, what ships)")
 
 
 def _run_ship(args: argparse.Namespace) -> int:

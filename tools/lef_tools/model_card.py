@@ -39,8 +39,11 @@ hours on 2 CPU cores: `bash experiments/train_shipped.sh && bash experiments/tra
 real-time graph (docs/performance.md, "Real time"), 15,000 steps more for each model: the LEF by `bash
 experiments/train_realtime.sh`, `train_realtime3.sh` and `train_realtime5.sh` (about 4.7 hours of one
 core), the single-frame model by `bash experiments/train_single_rt5.sh` (about 3.7 hours of one core,
-beside the LEF), then `bash experiments/ship_realtime.sh` (ship, export, golden fixtures, every file this
-card is made from).
+beside the LEF), then `lef ship` of each (which writes config.SHIP_DEFAULTS: the IoU alpha and the
+capacities, 16,384 pillars, 6,144 / 2,048 / 1,024 tokens at strides 2 / 4 / 8 and 6,144 diffusion cells,
+from the 12,288 / 4,096 / 2,048 / 1,024 / 4,096 they trained with: `bash experiments/capacity_headroom.sh`
+measures what each one buys) and `bash experiments/ship_realtime.sh` (export, golden fixtures, every file
+this card is made from).
 
 **Intended use.** 3D boxes of vehicles, pedestrians and cyclists within ±51.2 m of a LiDAR on a vehicle,
 at 10 Hz, on a CPU. **Limits.** The real frames below are few (8 sweeps, 25 vehicles) and show that
