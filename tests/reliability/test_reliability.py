@@ -13,7 +13,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import make_corrupt_corpus as corpus
@@ -32,7 +31,6 @@ from mcap.writer import CompressionType
 from onnx import numpy_helper
 
 SIM = SimConfig(beams=16, azimuth_steps=360, max_range=15.0)  # ~3k points a sweep: quick frames
-PAGE = 4096
 
 
 @pytest.fixture(scope="module")
@@ -400,36 +398,55 @@ def test_chunk_with_a_flipped_byte_is_skipped_and_counted_not_read_as_data(small
 # --- long run ------------------------------------------------------------------------------------------
 
 
-def rss_bytes() -> int:
-    """Resident set size of this process (Linux /proc/self/statm)."""
-    return int(Path("/proc/self/statm").read_text().split()[1]) * PAGE
+# The soak runs in a fresh interpreter: a test worker's resident size carries whatever the tests before it
+# allocated and freed (torch among them), which moved it by 15 MiB over a run whose own loop grows by 0.4.
+SOAK = r"""
+import json, os, sys, time
+from pathlib import Path
+import numpy as np
+from lef_runtime.detector import Detector
+from lef_runtime.geometry import yaw_pose
+
+def rss():  # resident set size of this process (Linux /proc/self/statm)
+    return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+data = np.load(sys.argv[2])
+sweeps = [data[f"s{i}"] for i in range(len(data.files))]
+detector = Detector(sys.argv[1], score_threshold=0.0)
+k = detector.grid.history_size
+peaks, resets, over_k, finite = [], 0, 0, True
+for i in range(2000):  # drive(): sweep i mod len, 10 m/s forward with a slow turn, 10 Hz
+    if i == 100:
+        first, start = rss(), time.perf_counter()
+    detections = detector.step(sweeps[i % len(sweeps)], yaw_pose(1.0 * i, 0.0, 0.01 * i), 0.1 * i)
+    features = detector.state.history["history_features"]
+    over_k += detections.diagnostics.history_size > k
+    finite = finite and bool(np.isfinite(features).all())
+    peaks.append(float(np.abs(features).max()))
+    resets += detections.diagnostics.reset
+print(json.dumps({"first": first, "last": rss(), "over_k": over_k, "finite": finite, "peaks": peaks,
+                  "resets": resets, "fps": 1900 / (time.perf_counter() - start)}))
+"""
 
 
 @pytest.mark.slow
-def test_two_thousand_frames_keep_memory_flat_and_the_state_bounded(history_onnx, sweeps):
-    """2,000 frames through one Detector: RSS grows < 10 MB after 100 warm-up frames, history_size <= K
-    every frame, features finite with a max that does not drift, and no reset after the first frame."""
-    detector = Detector(history_onnx, score_threshold=0.0)
-    k = detector.grid.history_size
-    peaks, resets = [], 0
-    start = first = None
-    for i, (points, pose, t) in enumerate(drive(sweeps, range(2000))):
-        if i == 100:
-            first, start = rss_bytes(), time.perf_counter()
-        detections = detector.step(points, pose, t)
-        features = detector.state.history["history_features"]
-        assert detections.diagnostics.history_size <= k
-        assert np.isfinite(features).all()
-        peaks.append(float(np.abs(features).max()))
-        resets += detections.diagnostics.reset
-    elapsed = time.perf_counter() - start
-    last = rss_bytes()
-    growth = last - first
-    print(f"\nsoak: first RSS {first / 2**20:.1f} MiB, last RSS {last / 2**20:.1f} MiB, growth "
-          f"{growth / 2**20:.2f} MiB, {1900 / elapsed:.1f} frames/s, feature max {max(peaks):.3g} "
+def test_two_thousand_frames_keep_memory_flat_and_the_state_bounded(history_onnx, sweeps, tmp_path):
+    """2,000 frames through one Detector in a fresh process: RSS grows < 10 MB after 100 warm-up frames,
+    history_size <= K every frame, features finite with a max that does not drift, and no reset after the
+    first frame."""
+    data = tmp_path / "sweeps.npz"
+    np.savez(data, **{f"s{i}": points for i, points in enumerate(sweeps)})
+    done = subprocess.run([sys.executable, "-c", SOAK, str(history_onnx), str(data)], capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    soak = json.loads(done.stdout.strip().splitlines()[-1])
+    peaks, growth = soak["peaks"], soak["last"] - soak["first"]
+    print(f"\nsoak: first RSS {soak['first'] / 2**20:.1f} MiB, last RSS {soak['last'] / 2**20:.1f} MiB, "
+          f"growth {growth / 2**20:.2f} MiB, {soak['fps']:.1f} frames/s, feature max {max(peaks):.3g} "
           f"(first half {max(peaks[:1000]):.3g}, second {max(peaks[1000:]):.3g})")
+    assert soak["over_k"] == 0 and soak["finite"]
     assert growth < 10 * 2**20
-    assert resets == 1
+    assert soak["resets"] == 1
     assert max(peaks[1000:]) <= 2 * max(peaks[:1000])
 
 
