@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pickle
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -52,15 +51,26 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
     return model.eval(), ckpt
 
 
+CAPACITIES = ("max_pillars", "coarse_capacity", "diffusion_capacity")  # graph constants without weights
+
+
+def with_changes(config: dict, changes: dict) -> dict:
+    """A model config (ModelConfig.to_dict's form) with the given values replaced, None leaving one as it
+    is; max_pillars is the grid's. Refused (ValueError) where the model cannot take a value."""
+    changes = {k: v for k, v in changes.items() if v is not None}
+    grid = {**config["grid"], **({"max_pillars": int(changes.pop("max_pillars"))} if "max_pillars" in changes
+                                 else {})}
+    config = {**config, **changes, "grid": grid}
+    ModelConfig.from_dict(config)
+    return config
+
+
 def at_shipped_capacities(model: LEF) -> LEF:
-    """The same weights in a model with the capacities that ship (config.SHIP_DEFAULTS: the pillar
-    capacity, the coarse strides' token capacities, the diffusion's new cells), none of which has weights:
-    a training checkpoint scored as `lef ship` would write it, its IoU alpha and the rest its own."""
-    cfg = model.cfg
-    shipped = replace(cfg, coarse_capacity=tuple(SHIP_DEFAULTS["coarse_capacity"]),
-                      diffusion_capacity=int(SHIP_DEFAULTS["diffusion_capacity"]),
-                      grid=replace(cfg.grid, max_pillars=int(SHIP_DEFAULTS["max_pillars"])))
-    out = LEF(shipped)
+    """The same weights in a model with the capacities that ship (config.SHIP_DEFAULTS' CAPACITIES: the
+    pillar capacity, the coarse strides' token capacities, the diffusion's new cells), none of which has
+    weights: a training checkpoint scored as `lef ship` would write it, its IoU alpha and the rest its own."""
+    config = with_changes(model.cfg.to_dict(), {k: SHIP_DEFAULTS[k] for k in CAPACITIES})
+    out = LEF(ModelConfig.from_dict(config))
     out.load_state_dict(model.state_dict())
     return out.train(model.training)
 
@@ -87,10 +97,6 @@ def ship(path: str | Path, out: str | Path, iou_alpha: tuple[float, ...] | None 
                "coarse_capacity": None if coarse_capacity is None else tuple(coarse_capacity),
                "max_pillars": max_pillars}
     changes = {k: SHIP_DEFAULTS.get(k) if v is None else v for k, v in changes.items()}
-    max_pillars = changes.pop("max_pillars")
-    config = {**shipped["model_config"], **{k: v for k, v in changes.items() if v is not None}}
-    if max_pillars is not None:
-        config["grid"] = {**config["grid"], "max_pillars": int(max_pillars)}
-    ModelConfig.from_dict(config)  # a value the model cannot take is refused before anything is written
-    shipped["model_config"] = config
+    # a value the model cannot take is refused before anything is written
+    shipped["model_config"] = with_changes(shipped["model_config"], changes)
     torch.save(shipped, out)
