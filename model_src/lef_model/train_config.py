@@ -62,6 +62,11 @@ class TrainConfig:
     world_share: float = option(1.0, parse=number(float, 0.0, 1.0),
                                 help="the share of training sequences drawn in --world, each by its seed; "
                                 "the others are drawn in the validation world")
+    intensity_gamma: float = option(1.0, parse=number(float, 1.0, 10.0),
+                                    help="draw each training sequence's intensity response (the returns' "
+                                    "intensity raised to a power, SimConfig.intensity_gamma) log-uniform in "
+                                    "[1/this, this] by its seed, as real sensors scale intensity apart "
+                                    "(1: the simulator's own)")
     init: str = option("", parse=text, metavar="CHECKPOINT",
                        help="start a new run from this checkpoint's weights, matched by name; another width "
                        "is refused (e.g. LEF from the single-frame model, whose fusion stage starts as the "
@@ -108,19 +113,26 @@ class TrainConfig:
         values.setdefault("rotate_share", 1.0)  # ... and before TrainConfig.rotate_share
         values.setdefault("world", "validation")  # ... and before TrainConfig.world
         values.setdefault("world_share", 1.0)  # ... and before TrainConfig.world_share
+        values.setdefault("intensity_gamma", 1.0)  # ... and before TrainConfig.intensity_gamma
         return cls(**values)
 
     def sequence_sim(self, seq_seed: int) -> SimConfig | None:
         """The simulator of one training sequence: a preset drawn from `sensors` by the sequence's seed,
         or None (the simulator's own sensor), with `parked_rows` of its kerbs lined bumper to bumper, in
-        the named `world` (or, for the sequences that `world_share` leaves out, the validation world)."""
+        the named `world` (or, for the sequences that `world_share` leaves out, the validation world), and
+        the intensity response drawn by `intensity_gamma`."""
         drawn = self.world_share >= 1.0 or np.random.default_rng([seq_seed, 8]).random() < self.world_share
         clutter = WORLDS[self.world if drawn else "validation"]
+        gamma = 1.0
+        if self.intensity_gamma > 1.0:
+            spread = np.log(self.intensity_gamma)
+            gamma = float(np.exp(np.random.default_rng([seq_seed, 9]).uniform(-spread, spread)))
         if not self.sensors:
-            return (SimConfig(parked_row_share=self.parked_rows, clutter=clutter)
-                    if self.parked_rows or clutter.any else None)
+            return (SimConfig(parked_row_share=self.parked_rows, clutter=clutter, intensity_gamma=gamma)
+                    if self.parked_rows or clutter.any or gamma != 1.0 else None)
         pick = int(np.random.default_rng([seq_seed, 7]).integers(len(self.sensors)))
-        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows, clutter=clutter)
+        return sensor_preset(self.sensors[pick], parked_row_share=self.parked_rows, clutter=clutter,
+                             intensity_gamma=gamma)
 
     def crop_model(self) -> ModelConfig:
         """The model config trained on: the deployed one on the crop grid."""

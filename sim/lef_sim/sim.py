@@ -127,6 +127,8 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
     if own is not None:
         on_ego = own[ray]
         points[on_ego, 3] = rng.uniform(0.05, 0.4, int(on_ego.sum()))
+    if config.intensity_gamma != 1.0:  # no draw: the same returns, on another intensity scale
+        points[:, 3] **= np.float32(config.intensity_gamma)
 
     in_range = np.hypot(world.poses[k, :, 0] - ex, world.poses[k, :, 1] - ey) <= config.max_range
     ids = np.flatnonzero(in_range)

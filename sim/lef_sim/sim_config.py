@@ -93,12 +93,18 @@ class SimConfig:
     building_fill: float = 0.7  # share of the road side lined with buildings (the rest: walls, bushes)
     poles_per_100m: float = 7.0  # poles, lamps and trees per 100 m of each kerb
     clutter: Clutter = field(default_factory=Clutter)  # the street's hard negatives (WORLDS)
+    # the sensor's intensity response: every return's intensity in [0, 1] raised to this power. Real
+    # sensors scale it apart: the median return reads 0.25-0.30 on the KITTI frames, about 0.045 on the
+    # nuScenes and Argoverse 2 sweeps, 0.13 here (1: the simulator's own; training draws it per sequence)
+    intensity_gamma: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.max_tilt_deg <= 10:
             raise ValueError(f"max_tilt_deg must lie in [0, 10], got {self.max_tilt_deg}")
         if not 0 <= self.parked_row_share <= 1:
             raise ValueError(f"parked_row_share must lie in [0, 1], got {self.parked_row_share}")
+        if not 0 < self.intensity_gamma < 100:
+            raise ValueError(f"intensity_gamma must lie in (0, 100), got {self.intensity_gamma}")
         if not 0 <= self.beam_dropout < 1:
             raise ValueError(f"beam_dropout must lie in [0, 1), got {self.beam_dropout}")
         for name in ("max_range", "sensor_height", "frame_rate"):

@@ -241,6 +241,22 @@ def test_a_share_of_the_training_sequences_is_drawn_in_the_named_world_each_by_i
         replace(cfg, world_share=1.5)
 
 
+def test_each_training_sequence_draws_its_intensity_response_by_its_seed():
+    """--intensity-gamma g: each sequence's SimConfig.intensity_gamma is drawn log-uniform in [1/g, g] by its
+    seed (the same seed, the same response), with or without sensor presets; 1 leaves the simulator's own,
+    and a run from before the option reads 1."""
+    seeds = range(1_000_000, 1_000_200)
+    for sensors in ((), ("hdl64e",)):
+        cfg = replace(_tiny_train_config(1), sensors=sensors, intensity_gamma=3.0)
+        drawn = np.array([cfg.sequence_sim(s).intensity_gamma for s in seeds])
+        assert drawn.min() >= 1 / 3 - 1e-9 and drawn.max() <= 3 + 1e-9
+        assert (drawn < 0.6).any() and (drawn > 1.7).any() and abs(np.median(np.log(drawn))) < 0.2
+        assert cfg.sequence_sim(1_000_007).intensity_gamma == drawn[7]
+    assert replace(_tiny_train_config(1), sensors=("hdl64e",)).sequence_sim(5).intensity_gamma == 1.0
+    older = {k: v for k, v in _as_dict(cfg).items() if k != "intensity_gamma"}
+    assert TrainConfig.from_dict(older).intensity_gamma == 1.0
+
+
 def test_a_run_can_start_from_another_models_weights_matched_by_name(tmp_path):
     """--init: LEF starts from a single-frame checkpoint; every weight it shares is copied, only the
     fusion stage's stay fresh, and the run trains from step 0. A checkpoint of another width is refused."""

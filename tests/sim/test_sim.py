@@ -284,6 +284,17 @@ def test_the_sim64_preset_is_the_simulators_own_sensor():
     assert np.array_equal(simulate_sequence(3, 1, sensor_preset("sim64")).frames[0].points, own)
 
 
+def test_the_intensity_response_rescales_the_intensity_alone():
+    """intensity_gamma raises every return's intensity to its power and changes nothing else (no extra
+    draw: the same points); one outside (0, 100) is refused."""
+    own = simulate_sequence(3, 1).frames[0].points
+    bright = simulate_sequence(3, 1, SimConfig(intensity_gamma=0.5)).frames[0].points
+    assert np.array_equal(bright[:, :3], own[:, :3])
+    assert np.allclose(bright[:, 3], own[:, 3] ** 0.5, atol=1e-6)
+    with pytest.raises(ValueError, match="intensity_gamma"):
+        SimConfig(intensity_gamma=0.0)
+
+
 def test_parked_rows_line_the_kerbs():
     """parked_row_share = 1 packs both kerbs bumper to bumper (several times the parked cars); a share
     outside [0, 1] is refused."""

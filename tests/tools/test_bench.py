@@ -237,8 +237,10 @@ def test_real_recording_section_times_reading_first(small_onnx, tmp_path):
         points = np.column_stack([rng.uniform(-6, 6, (500, 2)), rng.uniform(-1.5, 0.5, 500), rng.random(500)])
         points.astype(np.float32).tofile(tmp_path / f"{i:06d}.bin")
     real = real_loop(str(small_onnx), str(tmp_path), 2, 1, 1)
-    assert real["frames"] == 2 and real["format"] == "kitti-bin"
+    assert real["frames"] == 2 and real["format"] == "kitti-bin" and real["passes"] == 1
     assert list(real["latency_ms"])[0] == "read" and real["fps_with_read"] <= real["fps"]
+    again = real_loop(str(small_onnx), str(tmp_path), 7, 1, 1)  # 8 frames from 3: read 3 times
+    assert again["frames"] == 7 and again["passes"] == 3
 
 
 def test_bench_runs_its_onnxruntime_parts_with_torch_blocked(small_onnx):

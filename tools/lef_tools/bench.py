@@ -150,25 +150,27 @@ def detector_loop(model: str | None, frames: Sequence[RawFrame], warmup: int, ti
 
 
 def real_loop(model: str | None, path: str, frames: int, warmup: int, threads: int) -> dict:
-    """The Detector loop over the first `warmup + frames` clouds of a recording, reading timed per frame."""
+    """The Detector loop over `warmup + frames` clouds of a recording, reading timed per frame. A recording
+    shorter than that is read again from its start (a step back in time, so the runtime resets there) until
+    `frames` are timed: "passes" says how many reads it took, so a 6-frame folder still gives a p50 of 20."""
     from lef_runtime.io.readers import open_recording
 
     recording = open_recording(path)
     detector = Detector(model, threads=threads)
-    iterator = recording.frames()
+    iterator, passes = recording.frames(), 1
     diagnostics, read_ms = [], []
-    for _ in range(warmup + frames):
+    while len(diagnostics) < warmup + frames:
         start = time.perf_counter()
         frame = next(iterator, None)
         if frame is None:
-            break
+            if not diagnostics:
+                raise InputError("real", "a recording with at least one frame", f"no frame in {path}")
+            iterator, passes = recording.frames(), passes + 1
+            continue
         read_ms.append(1e3 * (time.perf_counter() - start))
         diagnostics.append(detector.step(frame.points, frame.pose, frame.timestamp).diagnostics)
-    if len(diagnostics) <= warmup:
-        raise InputError("real", f"a recording of more than {warmup} frames (the warm-up)",
-                         f"{len(diagnostics)} frames in {path}")
     result = loop_stats(diagnostics[warmup:], read_ms[warmup:])
-    result.update(warmup=warmup, recording=str(path), format=recording.format)
+    result.update(warmup=warmup, recording=str(path), format=recording.format, passes=passes)
     return result
 
 
@@ -557,7 +559,7 @@ def format_bench(report: dict) -> str:
         r = report["real"]
         lines += ["", f"real recording {r['recording']} ({r['format']}, "
                       f"{r['points_per_frame']:,.0f} points/frame, {r['frames']} timed, "
-                      f"{r['resets']} resets)",
+                      f"{r['passes']} passes, {r['resets']} resets)",
                   *_latency_lines(r, "latency (ms)"),
                   f"{'frames per second':<26}{r['fps']:.2f} ({r['fps_with_read']:.2f} with reading)",
                   f"{'peak resident memory':<26}{r['peak_rss_mib']:.0f} MiB"]
