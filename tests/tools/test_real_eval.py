@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from lef_runtime.geometry import points_in_boxes
 from lef_tools.real_eval import (
+    NUSCENES_CLASSES,
     argoverse_frame,
     evaluate_real,
     format_real,
@@ -63,6 +64,32 @@ def test_nuscenes_boxes_moved_to_the_ego_frame_hold_the_points_the_annotation_co
     given = np.array([b["num_lidar_pts"] for b in kept])
     assert np.abs(counted - given).sum() <= 0.1 * given.sum()
     assert abs(np.median(frame.points[:, 2])) < 1.0  # the ground near z = 0 in the ego frame
+
+
+def test_the_labelled_objects_of_no_scored_class_are_kept_apart_on_their_points(real_data):
+    """Barriers, cones, bollards, signs (and KITTI's Misc, Tram) are read as `others`: every labelled box
+    is either scored or one of them (KITTI's DontCare has no box in 3D), and they hold their points."""
+    folder = _folder(real_data, "nuscenes_keyframe")
+    frame = nuscenes_frame(folder)
+    meta = json.loads((folder / "annotations.json").read_text())["boxes"]
+    assert len(frame.boxes) + len(frame.others) == len(meta) and len(frame.others) > 0
+    counted = points_in_boxes(frame.points[:, :3], frame.others).sum(axis=0)
+    given = np.array([b["num_lidar_pts"] for b in meta if b["category"] not in NUSCENES_CLASSES])
+    assert np.abs(counted - given).sum() <= 0.1 * given.sum()
+    av2 = argoverse_frame(_folder(real_data, "argoverse2_*"))
+    assert len(av2.boxes) + len(av2.others) == len(
+        json.loads((_folder(real_data, "argoverse2_*") / "annotations.json").read_text())["boxes"])
+
+
+def test_a_box_on_a_labelled_object_of_no_scored_class_is_not_a_phantom():
+    """real_eval passes the unscored objects to the phantom bins with label -1: near them is "near
+    another", never "near its own"."""
+    from lef_tools.phantoms import frame_phantoms
+
+    barrier = np.array([[5.0, 0.0, 0.5, 2.0, 0.3, 1.0, 0.0]])
+    boxes = np.array([[5.5, 0.0, 0.8, 0.6, 0.6, 1.7, 0.0], [30.0, 0.0, 0.8, 0.6, 0.6, 1.7, 0.0]])
+    counts = frame_phantoms(boxes, np.array([1, 1]), barrier, np.array([-1]), ("vehicle", "pedestrian"))
+    assert counts["pedestrian"] == {"boxes": 2, "near_own": 0, "near_other": 1, "phantoms": 1}
 
 
 def test_kitti_labels_land_on_their_points_inside_the_camera_view(real_data):

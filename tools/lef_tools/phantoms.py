@@ -3,8 +3,10 @@
 AP ranks boxes; it does not say how many boxes a user sees on things that are not objects. Here each box
 drawn at the model's default thresholds is put in one of three bins by the BEV distance from its centre to
 the nearest labelled object's centre: near one of its own class (within NEAR_M), near only objects of
-other classes (a pedestrian box on a cyclist), or near none (a pole, a trunk, a wall: a phantom). The
-labels are those `real_eval` scores, inside the model's grid and, for KITTI, the camera's view.
+other classes (a pedestrian box on a cyclist, or on a labelled object of no scored class: a barrier, a
+cone, a bollard, a sign, label -1), or near none (a pole, a trunk, a wall the labels leave out: a
+phantom). The labels are those `real_eval` reads, inside the model's grid and, for KITTI, the camera's
+view.
 """
 
 from __future__ import annotations

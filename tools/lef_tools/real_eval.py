@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,7 @@ KITTI_SENSOR_HEIGHT = 1.73  # m, as the folder reader's KITTI default
 # mode of the returns' z at 5-20 m range is -0.33 (KITTI and nuScenes, on the ground: 0.01-0.09)
 AV2_ORIGIN_HEIGHT = 0.33
 KITTI_CLASSES = {"Car": 0, "Van": 0, "Truck": 0, "Pedestrian": 1, "Person_sitting": 1, "Cyclist": 2}
+KITTI_OTHERS = ("Misc", "Tram")  # labelled in 3D, of no scored class
 NUSCENES_CLASSES = {
     "car": 0,
     "truck": 0,
@@ -88,6 +89,9 @@ class LabelledFrame:
     boxes: np.ndarray  # (G, 7) vehicle frame
     labels: np.ndarray  # (G,) int64
     in_view: Callable[[np.ndarray], np.ndarray] | None = None  # boxes (K, 7) -> (K,) bool where labelled
+    # (O, 7) the labelled objects of no scored class (barriers, cones, bollards, signs, KITTI's Misc and
+    # Tram): not scored, but a box on one is near a labelled object, not a phantom
+    others: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
 
 
 def _read_points(path: Path, **where) -> np.ndarray:
@@ -116,17 +120,19 @@ def kitti_frames(folder: Path) -> list[LabelledFrame]:
     for cloud in sorted((folder / "velodyne").glob("*.bin")):
         calib = _kitti_calib(folder / "calib" / f"{cloud.stem}.txt")
         rect_to_velo = np.linalg.inv(calib["velo_to_rect"])
-        boxes, labels = [], []
+        boxes, labels, others = [], [], []
         for line in (folder / "label_2" / f"{cloud.stem}.txt").read_text().splitlines():
             f = line.split()
-            if f[0] not in KITTI_CLASSES:
-                continue
+            if f[0] not in KITTI_CLASSES and f[0] not in KITTI_OTHERS:
+                continue  # DontCare: an image region, with no box in 3D
             h, w, length = map(float, f[8:11])
             bottom = rect_to_velo @ np.array([*map(float, f[11:14]), 1.0])
             heading = float(wrap_angle(-float(f[14]) - np.pi / 2))
-            boxes.append(
-                [bottom[0], bottom[1], bottom[2] + h / 2 + KITTI_SENSOR_HEIGHT, length, w, h, heading]
-            )
+            box = [bottom[0], bottom[1], bottom[2] + h / 2 + KITTI_SENSOR_HEIGHT, length, w, h, heading]
+            if f[0] in KITTI_OTHERS:
+                others.append(box)
+                continue
+            boxes.append(box)
             labels.append(KITTI_CLASSES[f[0]])
         points = _read_points(cloud)  # the folder reader moves KITTI points up by 1.73 m
         velo_to_rect, p2 = calib["velo_to_rect"], calib["P2"]
@@ -146,6 +152,7 @@ def kitti_frames(folder: Path) -> list[LabelledFrame]:
                 np.array(boxes).reshape(-1, 7),
                 np.array(labels, dtype=np.int64),
                 in_view,
+                np.array(others).reshape(-1, 7),
             )
         )
     return out
@@ -156,12 +163,15 @@ def nuscenes_frame(folder: Path) -> LabelledFrame:
     lidar_to_ego = np.array(meta["lidar2ego"], dtype=np.float64)
     kept = [b for b in meta["boxes"] if b["category"] in NUSCENES_CLASSES]
     boxes = np.array([b["box"] for b in kept], dtype=np.float64).reshape(-1, 7)
+    others = np.array([b["box"] for b in meta["boxes"] if b["category"] not in NUSCENES_CLASSES],
+                      dtype=np.float64).reshape(-1, 7)
     points = _read_points(folder / "LIDAR_TOP.pcd.bin", extrinsic=lidar_to_ego)
     return LabelledFrame(
         "nuscenes/keyframe",
         points,
         transform_boxes(lidar_to_ego, boxes),
         np.array([NUSCENES_CLASSES[b["category"]] for b in kept], dtype=np.int64),
+        others=transform_boxes(lidar_to_ego, others),
     )
 
 
@@ -174,11 +184,15 @@ def argoverse_frame(folder: Path) -> LabelledFrame:
     points = _read_points(cloud, extrinsic=up)  # the egovehicle frame, its origin put on the ground
     boxes = np.array([b["box"] for b in kept], dtype=np.float64).reshape(-1, 7)
     boxes[:, 2] += AV2_ORIGIN_HEIGHT
+    others = np.array([b["box"] for b in meta["boxes"] if b["category"] not in AV2_CLASSES],
+                      dtype=np.float64).reshape(-1, 7)
+    others[:, 2] += AV2_ORIGIN_HEIGHT
     return LabelledFrame(
         f"argoverse2/{cloud.stem}",
         points,
         boxes,
         np.array([AV2_CLASSES[b["category"]] for b in kept], dtype=np.int64),
+        others=others,
     )
 
 
@@ -235,7 +249,11 @@ def evaluate_real(
         preds.append({"boxes": found.boxes[keep], "labels": found.labels[keep], "scores": found.scores[keep]})
         names.append(frame.name)
         p = preds[-1]
-        phantoms.append(frame_phantoms(p["boxes"], p["labels"], boxes, labels, detector.grid.class_names))
+        others = frame.others[_scored(frame.others, frame, detector.grid)]
+        near_boxes = np.concatenate([boxes, others])  # the unscored objects count as of another class
+        near_labels = np.concatenate([labels, np.full(len(others), -1, dtype=np.int64)])
+        phantoms.append(frame_phantoms(p["boxes"], p["labels"], near_boxes, near_labels,
+                                       detector.grid.class_names))
         if png_dir is not None:
             Path(png_dir).mkdir(parents=True, exist_ok=True)
             draw_bev(
@@ -246,7 +264,7 @@ def evaluate_real(
                 class_names=detector.grid.class_names,
                 extent=grid_extent(detector.grid),
                 title=f"{frame.name}: ground truth (green) and detections",
-                marked=near_bins(p["boxes"], p["labels"], boxes, labels) == 2,
+                marked=near_bins(p["boxes"], p["labels"], near_boxes, near_labels) == 2,
             )
     datasets = sorted({n.split("/")[0] for n in names})
     report = {
