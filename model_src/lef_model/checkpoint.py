@@ -51,9 +51,6 @@ def load_checkpoint(path: str | Path) -> tuple[LEF, dict]:
     return model.eval(), ckpt
 
 
-CAPACITIES = ("max_pillars", "coarse_capacity", "diffusion_capacity")  # graph constants without weights
-
-
 def with_changes(config: dict, changes: dict) -> dict:
     """A model config (ModelConfig.to_dict's form) with the given values replaced, None leaving one as it
     is; max_pillars is the grid's. Refused (ValueError) where the model cannot take a value."""
@@ -66,11 +63,17 @@ def with_changes(config: dict, changes: dict) -> dict:
 
 
 def at_shipped_capacities(model: LEF) -> LEF:
-    """The same weights in a model with the capacities that ship (config.SHIP_DEFAULTS' CAPACITIES: the
-    pillar capacity, the coarse strides' token capacities, the diffusion's new cells), none of which has
-    weights: a training checkpoint scored as `lef ship` would write it, its IoU alpha and the rest its own."""
-    config = with_changes(model.cfg.to_dict(), {k: SHIP_DEFAULTS[k] for k in CAPACITIES})
-    out = LEF(ModelConfig.from_dict(config))
+    """The same weights in a model with the capacities that ship (config.SHIP_DEFAULTS' pillar capacity,
+    coarse strides' token capacities and diffusion cells, none of which has weights), never below the
+    model's own (a point-stacking run keeps the room it was given for its stacked sweeps): a training
+    checkpoint scored as `lef ship` would write it, its IoU alpha and the rest its own."""
+    cfg = model.cfg
+    ship = SHIP_DEFAULTS
+    coarse = zip(cfg.coarse_capacity, ship["coarse_capacity"], strict=True)
+    changes = {"max_pillars": max(cfg.grid.max_pillars, ship["max_pillars"]),
+               "coarse_capacity": tuple(max(a, b) for a, b in coarse),
+               "diffusion_capacity": max(cfg.diffusion_capacity, ship["diffusion_capacity"])}
+    out = LEF(ModelConfig.from_dict(with_changes(cfg.to_dict(), changes)))
     out.load_state_dict(model.state_dict())
     return out.train(model.training)
 

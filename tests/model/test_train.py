@@ -433,3 +433,9 @@ def test_a_checkpoint_at_the_shipped_capacities_keeps_its_weights_and_below_them
     assert bool(small["box_valid"].any()) and int(small["diffusion_overflow"][0]) == 0
     for name, value in small.items():
         assert torch.equal(value, large[name]), name
+    from dataclasses import replace as swap  # a model with more room than what ships keeps its own
+    big_grid = swap(small_model.cfg.grid, max_pillars=2 * SHIP_DEFAULTS["max_pillars"])
+    big = LEF(swap(small_model.cfg, grid=big_grid, coarse_capacity=(16384, 1, 1)))
+    kept = at_shipped_capacities(big).cfg
+    assert kept.grid.max_pillars == 2 * SHIP_DEFAULTS["max_pillars"]
+    assert kept.coarse_capacity == (16384, *SHIP_DEFAULTS["coarse_capacity"][1:])

@@ -25,7 +25,7 @@ COLUMNS = ["overall", "large", "medium", "small", "speed", "history", "tokens", 
 
 def _plan(tmp_path, **changes):
     plan = {"model": SMALL_MODEL, "train": TINY_TRAIN,
-            "eval": {"seeds": [0], "frames": 3, "histories": [1, 2], "stride": 1,
+            "eval": {"seeds": [0], "frames": 3, "frame_lengths": [2, 3], "stride": 1,
                      "lenient_iou": [0.5, 0.25, 0.25]},
             "runs": [{"name": "single", "fusion": "none"},
                      {"name": "stacking", "fusion": "early_to_early"},
@@ -49,7 +49,7 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
     assert set(results["runs"]["lef"]["seeds"]) == {"0", "1"}
     for name in ("single", "stacking", "lef", "lef_fixed"):
         for scores in results["runs"][name]["seeds"].values():
-            assert set(scores["by_history"]) == {"1", "2"}
+            assert set(scores["by_history"]) == {"2", "3"}
             assert set(scores["full"]["columns"]) == {"overall", "large", "medium", "small"}
             assert scores["full"]["lenient"]["iou_thresholds"] == {"vehicle": 0.5, "pedestrian": 0.25,
                                                                    "cyclist": 0.25}
@@ -59,7 +59,7 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
     markdown = (out / "RESULTS.md").read_text()
     rows = [line for line in markdown.splitlines() if line.startswith("| ")]
     assert [r.split(" | ")[0][2:] for r in rows[1:5]] == ["single", "stacking", "lef", "lef_fixed"]
-    assert "L2 3D at 2 frames" in rows[0] and "history tokens / step" in rows[0]
+    assert "L2 3D at 3 frames" in rows[0] and "history tokens / step" in rows[0]
     lenient_header = next(r for r in rows if "lenient" in r)  # the lenient columns: a table of their own
     assert "large L1 3D lenient" in lenient_header and "L2 3D lenient at 2 frames" in lenient_header
     assert "IoU thresholds (vehicle, pedestrian, cyclist) (0.5, 0.25, 0.25)" in markdown
@@ -120,6 +120,9 @@ def test_plans_with_unknown_runs_columns_or_training_seeds_are_refused(tmp_path)
                         tables=[{"title": "t", "runs": ["lef"], "columns": ["overall@lenient"]}]))
     with pytest.raises(InputError, match="validation seeds"):
         load_plan(_plan(tmp_path, eval={"seeds": [1_000_000], "frames": 3, "lenient_iou": [0.5] * 3}))
+    with pytest.raises(InputError, match="frame_lengths"):  # the old name counted earlier frames only
+        load_plan(_plan(tmp_path, eval={"seeds": [0], "frames": 3, "histories": [1, 2],
+                                        "lenient_iou": [0.5] * 3}))
 
 
 def test_the_shipped_plan_is_valid_and_builds_each_variant(tmp_path):
@@ -183,3 +186,7 @@ def test_the_real_time_plan_starts_every_variant_from_the_shipped_single_frame_w
         assert all(name.startswith("fusion.") for name in fresh), run["name"]
     assert {len(r.get("seeds", [0])) for r in plan["runs"] if r["name"] in plan["tables"][0]["runs"]} == {2}
     assert plan["eval"]["shipped_capacities"] is True  # scored as the models ship, not as they trained
+    stacking = train_config(plan, next(r for r in plan["runs"] if r["fusion"] == "early_to_early"), 0)
+    single = train_config(plan, plan["runs"][0], 0)  # stacking keeps 16 points a pillar for each sweep
+    assert stacking.model.grid.max_points_per_pillar == 3 * single.model.grid.max_points_per_pillar
+    assert stacking.crop_pillars > single.crop_pillars and plan["eval"]["frame_lengths"][0] == 3

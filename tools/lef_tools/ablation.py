@@ -4,10 +4,11 @@ same held-out sequences, write the tables as Markdown and JSON (`lef ablate PLAN
 A plan (JSON, see experiments/ablations.json) holds:
   "model": ModelConfig overrides shared by every run (a smaller model than the shipped one is fine);
   "train": TrainConfig overrides shared by every run (the budget);
-  "eval": {"seeds", "frames", "histories", "stride", "lenient_iou"?}: validation sequences, the history
-          lengths of the frame-length table (each scored on every `stride`-th frame from
-          `max(histories)` on), and optional lower IoU thresholds (vehicle, pedestrian, cyclist) that
-          every run is also scored at;
+  "eval": {"seeds", "frames", "frame_lengths", "stride", "lenient_iou"?}: validation sequences, the
+          lengths of the frame-length table in frames seen, the scored one included (the models train on
+          3: the current frame and up to 2 earlier; each length n scored on every `stride`-th frame from
+          frame max(frame_lengths) - 1 on, after its n - 1 earlier frames), and optional lower IoU
+          thresholds (vehicle, pedestrian, cyclist) that every run is also scored at;
   "runs": [{"name", "fusion", "attention"?, "model"?, "train"?, "seeds"?}]: one variant each, trained
           once per training seed (default [0]);
   "tables": [{"title", "paper", "runs", "columns"}]: which runs a table compares, and on what
@@ -64,6 +65,9 @@ def load_plan(path: str | Path) -> dict:
             raise InputError(str(path), f"tables naming known runs and columns of {COLUMNS} (or "
                              f"'COLUMN{LENIENT}', where eval gives 'lenient_iou')",
                              f"{table['title']}: runs {sorted(unknown)}, columns {sorted(bad)}")
+    if "histories" in plan["eval"]:  # counted earlier frames, so "3" meant 4 frames seen
+        raise InputError(str(path), "eval 'frame_lengths' (frames seen, the scored one included)",
+                         "'histories', its name before 2026-12-25, which counted the earlier frames only")
     check_seeds(plan["eval"]["seeds"])
     return plan
 
@@ -170,7 +174,7 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ev = plan["eval"]
-    seeds, frames, histories = ev["seeds"], ev["frames"], ev.get("histories", [])
+    seeds, frames, lengths = ev["seeds"], ev["frames"], ev.get("frame_lengths", [])
     needs_history = {name for t in plan["tables"] for col in t["columns"]
                      if col.removesuffix(LENIENT) == "history" for name in t["runs"]}
     stored = _stored_runs(plan, out / "results.json")
@@ -206,11 +210,11 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
                                                            progress=progress, shipped_capacities=shipped)),
                       **({"curve": curve} if curve else {})}
             if run["name"] in needs_history:
-                start, stride = max(histories, default=0), ev.get("stride", 1)
-                scores["by_history"] = {
-                    str(h): _summary(evaluate_checkpoint(ckpt, seeds, frames, h, stride, start, lenient,
+                start, stride = max(lengths, default=1) - 1, ev.get("stride", 1)
+                scores["by_history"] = {  # keyed by frames seen; scored after n - 1 earlier frames
+                    str(n): _summary(evaluate_checkpoint(ckpt, seeds, frames, n - 1, stride, start, lenient,
                                                          progress, shipped))
-                    for h in histories}
+                    for n in lengths}
             entry["seeds"][str(seed)] = scores
             (out / "results.json").write_text(json.dumps(results, indent=2))
     (out / "RESULTS.md").write_text(format_tables(results))
@@ -291,7 +295,7 @@ def _mean_count(values: list[float | None]) -> str:
     return f"{np.mean(got):.0f}" if got else "-"
 
 
-def _cells(column: str, histories: list[int]) -> list[tuple[str, Callable[[dict], float | None], Callable]]:
+def _cells(column: str, lengths: list[int]) -> list[tuple[str, Callable[[dict], float | None], Callable]]:
     """(header, value in one training seed's scores, formatter over the seeds) per cell of a column."""
     base, lenient = column.removesuffix(LENIENT), column.endswith(LENIENT)
     tag = " lenient" if lenient else ""
@@ -309,14 +313,14 @@ def _cells(column: str, histories: list[int]) -> list[tuple[str, Callable[[dict]
     if base == "history":
         return [(f"L2 3D{tag} at {h} frames",
                  lambda s, h=h: pick(s["by_history"][str(h)])["columns"]["overall"]["LEVEL_2"]["3d"]
-                 if "by_history" in s else None, _fmt) for h in histories]
+                 if "by_history" in s else None, _fmt) for h in lengths]
     return [("history tokens / step", lambda s: s["full"]["history_tokens"], _mean_count)]
 
 
 def format_tables(results: dict) -> str:
     """Every table of the plan as Markdown: AP x 100, mean ± std over training seeds."""
     plan, runs = results["plan"], results["runs"]
-    histories = plan["eval"].get("histories", [])
+    lengths = plan["eval"].get("frame_lengths", [])
     lines = ["# Ablations on the synthetic benchmark", "",
              f"Evaluation: seeds {plan['eval']['seeds']}, {plan['eval']['frames']} frames each; AP x 100 "
              "(mean ± std over training seeds where there are several). Plan: see results.json.", ""]
@@ -329,12 +333,12 @@ def format_tables(results: dict) -> str:
         lenient = [col for col in table["columns"] if col.endswith(LENIENT)]
         for columns in (standard, lenient):  # a second table for the lenient columns keeps rows short
             if columns:
-                lines += _table(columns, table["runs"], runs, histories) + [""]
+                lines += _table(columns, table["runs"], runs, lengths) + [""]
     return "\n".join(lines)
 
 
-def _table(columns: list[str], names: list[str], runs: dict, histories: list[int]) -> list[str]:
-    cells = [cell for col in columns for cell in _cells(col, histories)]
+def _table(columns: list[str], names: list[str], runs: dict, lengths: list[int]) -> list[str]:
+    cells = [cell for col in columns for cell in _cells(col, lengths)]
     header = ["run"] + [head for head, _, _ in cells]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in names:
