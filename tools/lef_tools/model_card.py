@@ -53,8 +53,8 @@ TRIED = """\
 ## What we tried
 
 The history of each change, its measurements and what was not shipped (the dense stride-2 head, smaller
-diffusion kernels, turned crops, other heading encodings, the clutter world in training) is in
-docs/performance.md, docs/real_sweeps.md and the git history of this file."""
+diffusion kernels, turned crops, other heading encodings, the clutter world and a random intensity
+response in training) is in docs/performance.md, docs/real_sweeps.md and the git history of this file."""
 
 
 def _load(folder: Path, key: str) -> dict:
