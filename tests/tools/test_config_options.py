@@ -18,7 +18,7 @@ GIVEN = {  # a value for every marked field, none of them the default
     "dense_pool": "concat", "steps": "77", "lr": "0.0005", "seed": "12", "threads": "1", "device": "cuda",
     "time_budget_min": "1.5", "stop_step": "40", "sensors": "hdl64e,hdl64e,vlp32c", "parked_rows": "0.3",
     "world": "clutter", "init": "runs/x/last.pt", "corner_weight": "0.5", "targets": "round", "rotate": "90",
-    "rotate_share": "0.25", "ema": "0.999", "world_share": "0.3",
+    "rotate_share": "0.25", "ema": "0.999", "world_share": "0.3", "intensity_gamma": "2.5",
 }
 
 
