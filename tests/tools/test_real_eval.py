@@ -115,6 +115,31 @@ def test_evaluate_real_scores_each_dataset_and_all_together_with_a_picture_each(
     assert "lenient BEV" in format_real(report)
 
 
+def test_evaluate_real_runs_the_model_on_the_changed_points_and_scores_the_labels_as_read(real_data):
+    """change_points (a probe) gets each frame's points as read; the model sees what it returns, the
+    labels stay: with every point taken away nothing is drawn and every object is missed."""
+    seen = []
+
+    def nothing(points):
+        seen.append(points.shape)
+        return points[:0]
+
+    report = evaluate_real(real_data, None, threads=1, change_points=nothing)
+    assert len(seen) == len(report["settings"]["frames"]) and all(s[0] > 1000 for s in seen)
+    assert all(v["boxes"] == 0 for v in report["phantoms"]["all"].values())
+    assert report["all"]["vehicle"]["objects_level_2"] > 0 and not report["all"]["vehicle"]["ap_bev_level_2"]
+
+
+def test_the_objects_a_box_may_lie_near_are_the_scored_then_the_unscored_ones(real_data):
+    from lef_runtime import Detector
+    from lef_tools.real_eval import near_objects
+
+    frame = nuscenes_frame(_folder(real_data, "nuscenes_keyframe"))
+    boxes, labels = near_objects(frame, Detector(None).grid)
+    scored = int((labels >= 0).sum())
+    assert 0 < scored < len(boxes) and (labels[:scored] >= 0).all() and (labels[scored:] == -1).all()
+
+
 def test_sim_vs_real_writes_the_picture_and_figures_of_both_sweeps(real_data, tmp_path):
     from lef_tools.cli import main
 

@@ -157,16 +157,17 @@ def real_loop(model: str | None, path: str, frames: int, warmup: int, threads: i
 
     recording = open_recording(path)
     detector = Detector(model, threads=threads)
-    iterator, passes = recording.frames(), 1
+    iterator, passes, read_this_pass = recording.frames(), 1, 0
     diagnostics, read_ms = [], []
     while len(diagnostics) < warmup + frames:
         start = time.perf_counter()
         frame = next(iterator, None)
         if frame is None:
-            if not diagnostics:
+            if not read_this_pass:  # a pass that yields nothing would loop for ever
                 raise InputError("real", "a recording with at least one frame", f"no frame in {path}")
-            iterator, passes = recording.frames(), passes + 1
+            iterator, passes, read_this_pass = recording.frames(), passes + 1, 0
             continue
+        read_this_pass += 1
         read_ms.append(1e3 * (time.perf_counter() - start))
         diagnostics.append(detector.step(frame.points, frame.pose, frame.timestamp).diagnostics)
     result = loop_stats(diagnostics[warmup:], read_ms[warmup:])

@@ -224,6 +224,15 @@ def _scored(boxes: np.ndarray, frame: LabelledFrame, grid: Grid) -> np.ndarray:
     return keep & frame.in_view(boxes) if frame.in_view is not None and len(boxes) else keep
 
 
+def near_objects(frame: LabelledFrame, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    """The labelled objects a drawn box may lie near (`phantoms.near_bins`), inside the model's grid and
+    the labelled view: the scored ones with their labels, then those of no scored class with label -1."""
+    keep = _scored(frame.boxes, frame, grid)
+    others = frame.others[_scored(frame.others, frame, grid)]
+    return (np.concatenate([frame.boxes[keep], others]),
+            np.concatenate([frame.labels[keep], np.full(len(others), -1, dtype=np.int64)]))
+
+
 def evaluate_real(
     root: str | os.PathLike,
     model: str | os.PathLike | None = None,
@@ -231,16 +240,19 @@ def evaluate_real(
     *,
     png_dir: str | os.PathLike | None = None,
     progress: Progress = quiet,
+    change_points: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> dict:
     """Run the model on each labelled real frame (a fresh state each: they are single sweeps) and score
     all of them together, and each dataset apart, at Waymo's IoU thresholds and at LENIENT_IOU. Ground
     truth and predictions are limited to the model's grid (and, for KITTI, the camera's view).
-    png_dir: a BEV picture of each frame with the ground truth and the predictions. JSON-ready."""
+    png_dir: a BEV picture of each frame with the ground truth and the predictions. change_points: each
+    frame's points (N, 4) as the model gets them, from those read (a probe; None: as read). JSON-ready."""
     detector = Detector(model, threads=threads)
     truth, preds, names, phantoms = [], [], [], []
     for frame in progress(real_frames(root), "real frames", None, "frame"):
         detector.reset()
-        found = detector.step(frame.points, None, 0.0)
+        points = frame.points if change_points is None else change_points(frame.points)
+        found = detector.step(points, None, 0.0)
         gt_keep = _scored(frame.boxes, frame, detector.grid)
         boxes, labels = frame.boxes[gt_keep], frame.labels[gt_keep]
         counts = points_in_boxes(frame.points[:, :3], boxes).sum(axis=0) if len(boxes) else np.zeros(0, int)
@@ -249,9 +261,7 @@ def evaluate_real(
         preds.append({"boxes": found.boxes[keep], "labels": found.labels[keep], "scores": found.scores[keep]})
         names.append(frame.name)
         p = preds[-1]
-        others = frame.others[_scored(frame.others, frame, detector.grid)]
-        near_boxes = np.concatenate([boxes, others])  # the unscored objects count as of another class
-        near_labels = np.concatenate([labels, np.full(len(others), -1, dtype=np.int64)])
+        near_boxes, near_labels = near_objects(frame, detector.grid)
         phantoms.append(frame_phantoms(p["boxes"], p["labels"], near_boxes, near_labels,
                                        detector.grid.class_names))
         if png_dir is not None:
