@@ -24,7 +24,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .phantoms import near_bins
-from .real_eval import _scored, real_frames
+from .real_eval import _scored, near_objects, real_frames
 
 CROP_M = 1.6  # half the side of the square cut around a thing
 RANGE_M = (6.0, 20.0)  # the simulated things shown lie this far from the sensor
@@ -92,10 +92,9 @@ def real_phantoms(root: str | os.PathLike, model: str | os.PathLike | None = Non
         detector.reset()
         out = detector.step(frame.points, None, 0.0)
         boxes = out.boxes.astype(np.float64)
-        gt = _scored(frame.boxes, frame, detector.grid)
         keep = _scored(boxes, frame, detector.grid)
         phantom = keep & (out.labels > 0)
-        phantom[keep] &= near_bins(boxes[keep], out.labels[keep], frame.boxes[gt], frame.labels[gt]) == 2
+        phantom[keep] &= near_bins(boxes[keep], out.labels[keep], *near_objects(frame, detector.grid)) == 2
         for i in np.flatnonzero(phantom):  # every reader puts the ground near z = 0
             crop = _crop(frame.points, boxes[i], 0.0)
             found.append((float(out.scores[i]), f"{frame.name} {detector.grid.class_names[out.labels[i]]} "
