@@ -16,7 +16,8 @@ ATTENTIONS = ("self", "cross", "mix")
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
           "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1,
-          "diffusion_layers": 2, "diffusion_sparse": False, "fusion_history_sets": False}
+          "diffusion_layers": 2, "diffusion_sparse": False, "fusion_history_sets": False,
+          "fusion_history_only": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -52,6 +53,13 @@ class ModelConfig:
                                        help="run the fusion's window attention only on the attention sets "
                                        "that hold a history token (the rest keep the join's output); on "
                                        "every set in a frame with no history")
+    # The fusion stage only where the history reaches: the join on the tokens with a history cell, the window
+    # attention on the sets that hold one, and no exception at a cold start: a frame with no history skips
+    # the stage and runs the single-frame network (the same weights), at its cost.
+    fusion_history_only: bool = option(False, parse=flag,
+                                       help="the fusion stage only where the history is: the join on the "
+                                       "tokens with a history cell, the window attention on the sets "
+                                       "holding one; a frame with no history (a cold start) skips it")
     window_fusion: bool = option(True, parse=flag,
                                  help="the window attention layer of the fusion stage (off: the history "
                                  "joins each token of its own cell alone, 2d -> d)")
