@@ -1,23 +1,42 @@
-"""Two graphs on the same inputs, frame by frame: the median time of each frame of a recording, alternating.
+"""Graphs on the same inputs, frame by frame: the median time of each frame of a recording, alternating.
 
-python experiments/graph_per_frame.py NEW.onnx OLD.onnx [RECORDING] [THREADS]
+python experiments/graph_per_frame.py NEW.onnx OLD.onnx [MORE.onnx ...] [RECORDING] [THREADS] [--pillars N]
+    [--json OUT]
 The inputs are those the Detector loop on NEW builds (`lef_tools.compare.graph_inputs`); each of 6 rounds
-runs every frame through one graph, then the other (`lef_tools.compare.alternate`). Prints the pillars and
-both graphs' medians in ms.
+runs every frame through each graph in turn (`lef_tools.compare.alternate`). Prints the pillars and each
+graph's medians in ms, its p50 over all frames and rounds and its ratio to the last graph's; --json
+writes the same to OUT.
 """
 
+import json
 import sys
 
 import numpy as np
 from lef_runtime import contract as c
-from lef_tools.compare import alternate, graph_inputs, recording_frames
+from lef_tools.compare import alternate, fit_pillars, graph_inputs, recording_frames
 
 ROUNDS = 6
-new, old = sys.argv[1:3]
-recording = sys.argv[3] if len(sys.argv) > 3 else "../shared/data/real/kitti_object/velodyne"
-threads = int(sys.argv[4]) if len(sys.argv) > 4 else 1
-feeds = graph_inputs(new, recording_frames(recording, 6), 1, threads)
-times = alternate({new: new, old: old}, feeds, ROUNDS, threads)
-print("pillars", [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds])
-for name, t in times.items():
-    print(name, np.round(np.median(np.reshape(t, (ROUNDS, len(feeds))), axis=0), 1).tolist())
+args = sys.argv[1:]
+out = args.pop(args.index("--json") + 1) if "--json" in args else None
+pillars = int(args.pop(args.index("--pillars") + 1)) if "--pillars" in args else None
+args = [a for a in args if a not in ("--json", "--pillars")]
+graphs = [a for a in args if a.endswith(".onnx")]
+rest = [a for a in args if not a.endswith(".onnx")]
+recording = rest[0] if rest else "../shared/data/real/kitti_object/velodyne"
+threads = int(rest[1]) if len(rest) > 1 else 1
+feeds = graph_inputs(graphs[0], recording_frames(recording, 6), 1, threads)
+if pillars:  # the first N rows, zero-padded back to the capacity (the graph drops rows with no point)
+    feeds = [fit_pillars(fit_pillars(f, pillars), len(f[c.NUM_POINTS])) for f in feeds]
+times = alternate({g: g for g in graphs}, feeds, ROUNDS, threads)
+p50 = {g: float(np.median(t)) for g, t in times.items()}
+per_frame = {g: np.median(np.reshape(t, (ROUNDS, len(feeds))), axis=0) for g, t in times.items()}
+report = {"recording": recording, "threads": threads, "rounds": ROUNDS, "same_pillars": pillars,
+          "pillars": [int((f[c.NUM_POINTS] > 0).sum()) for f in feeds],
+          "graphs": {g: {"per_frame_ms": np.round(per_frame[g], 1).tolist(), "p50_ms": round(p50[g], 1),
+                         "p50_ratio_to_last": round(p50[g] / p50[graphs[-1]], 3)} for g in graphs}}
+print("pillars", report["pillars"])
+for g, r in report["graphs"].items():
+    print(g, r["per_frame_ms"], "p50", r["p50_ms"], "ratio", r["p50_ratio_to_last"])
+if out:
+    with open(out, "w") as f:
+        json.dump(report, f, indent=1)

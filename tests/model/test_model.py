@@ -456,29 +456,26 @@ def test_fusion_on_the_history_sets_runs_on_every_set_at_a_cold_start():
     assert (seen["restricted"] - seen["full"]).abs().amax() < 1e-5
 
 
-def test_fusion_on_the_history_alone_skips_a_cold_start():
-    """With fusion_history_only, a frame with no history passes the fusion stage unchanged (the
-    single-frame network on the same weights), where the full stage changes every token."""
+def test_fusion_without_its_cold_start_passes_a_frame_with_no_history_unchanged():
+    """With fusion_cold_start off, a frame with no history passes the fusion stage unchanged (the
+    single-frame network on the same weights), where the stage with it changes every token."""
     cfg = small_config()
     seen = _full_and_restricted_fusion(
         cfg, lambda full: frame_inputs(cfg, random_points(np.random.default_rng(6), 3000)),
-        fusion_history_only=True)
+        fusion_history_sets=True, fusion_cold_start=False)
     assert not seen["restricted_join"][1].any()
     assert torch.equal(seen["restricted"], seen["input"])
     assert (seen["full"] - seen["input"]).abs().amax() > 1e-3
 
 
-def test_fusion_on_the_history_alone_changes_only_what_the_history_reaches():
-    """With fusion_history_only on a frame with history: the join changes only the tokens with a history
-    cell, as the full join does; the attention then changes every such token and the others of its sets,
-    and no other token."""
-    cfg = small_config()
+def test_fusion_without_its_cold_start_runs_a_frame_with_history_as_with_it():
+    """On a frame with history, fusion_cold_start off changes nothing: the join and the attention on the
+    history's sets give what they give with it on."""
+    cfg = small_config(fusion_history_sets=True)
     seen = _full_and_restricted_fusion(cfg, _warm_frame(cfg, np.random.default_rng(5)),
-                                       fusion_history_only=True)
-    joined, has = seen["restricted_join"]
-    full_joined, _ = seen["full_join"]
-    assert has.sum() > 10
-    assert torch.equal(joined[~has], seen["input"][~has])
-    assert (joined[has] - full_joined[has]).abs().amax() < 1e-5
-    changed = (seen["restricted"] - joined).abs().amax(dim=1) > 0
-    assert changed[has].all() and 0 < (changed & ~has).sum() < (~has).sum()
+                                       fusion_history_sets=True, fusion_cold_start=False)
+    assert seen["restricted_join"][1].sum() > 10
+    assert (seen["restricted"] - seen["full"]).abs().amax() < 1e-5
+    assert (seen["restricted"] - seen["input"]).abs().amax() > 1e-3
+    with pytest.raises(ValueError, match="fusion_history_sets"):
+        small_config(fusion_cold_start=False)
