@@ -83,20 +83,13 @@ class HistoryFusion(nn.Module):
         h = torch.cat([take_rows(history, hist_index), tau], dim=1)
         return mask_rows(h, has), has
 
-    def forward(self, cur: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, cold_start: bool = True
-                ) -> tuple[Tensor, Tensor]:
+    def forward(self, cur: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor) -> tuple[Tensor, Tensor]:
         """cur + reduce(cat[cur, history at the token, tau]) with its first linear layer split by input: the
         history's and tau's part is computed on the K history rows and then gathered, so the T tokens
-        need neither the concatenation nor the wider product (the same function, fewer operations).
-        cold_start False: a frame with no history token joins no token (each keeps cur), at no cost."""
+        need neither the concatenation nor the wider product (the same function, fewer operations)."""
         d = cur.shape[1]
         first = self.reduce[0]
         w_cur, w_hist, w_tau = first.weight[:, :d], first.weight[:, d:2 * d], first.weight[:, 2 * d:]
         hist_part = history @ w_hist.T + self.time(dt)[None] @ w_tau.T  # (K, d)
-        has = hist_index < history.shape[0]
-        if cold_start:
-            pre = nn.functional.linear(cur, w_cur, first.bias) + take_rows(hist_part, hist_index)  # none: + 0
-            return cur + self.reduce[1:](pre), has
-        rows = torch.nonzero(has.any().expand(cur.shape[0]))[:, 0]  # every token, or none at a cold start
-        pre = nn.functional.linear(cur[rows], w_cur, first.bias) + take_rows(hist_part, hist_index[rows])
-        return cur.index_add(0, rows, self.reduce[1:](pre)), has
+        pre = nn.functional.linear(cur, w_cur, first.bias) + take_rows(hist_part, hist_index)  # none: + 0
+        return cur + self.reduce[1:](pre), hist_index < history.shape[0]

@@ -16,8 +16,7 @@ ATTENTIONS = ("self", "cross", "mix")
 # The values of the parts added since the first checkpoints, for a stored config that lacks them.
 LEGACY = {"diffusion_kernel": 0, "iou_alpha": (), "attention_geometry": False, "local_conv": 0,
           "heading": "sincos", "refine": False, "upsample_position": False, "head_stride": 1,
-          "diffusion_layers": 2, "diffusion_sparse": False, "fusion_history_sets": False,
-          "fusion_cold_start": True}
+          "diffusion_layers": 2, "diffusion_sparse": False, "fusion_history_sets": False}
 HEADINGS = ("axis", "sincos")
 
 
@@ -53,13 +52,6 @@ class ModelConfig:
                                        help="run the fusion's window attention only on the attention sets "
                                        "that hold a history token (the rest keep the join's output); on "
                                        "every set in a frame with no history")
-    # Off: a frame with no history token (a cold start: the first frame, a reset, a single labelled sweep)
-    # skips the fusion stage, join and attention, and runs the single-frame network on the same weights, at
-    # its cost; a frame with history runs the stage as with it on. Needs fusion_history_sets.
-    fusion_cold_start: bool = option(True, parse=flag,
-                                     help="run the fusion stage on a frame with no history (a cold start); "
-                                     "off, such a frame skips it, join and attention (needs "
-                                     "--fusion-history-sets)")
     window_fusion: bool = option(True, parse=flag,
                                  help="the window attention layer of the fusion stage (off: the history "
                                  "joins each token of its own cell alone, 2d -> d)")
@@ -146,9 +138,6 @@ class ModelConfig:
             raise ValueError(f"diffusion_layers must be 1 or 2, got {self.diffusion_layers}")
         if self.dense_pool not in ("mean", "concat"):
             raise ValueError(f"dense_pool must be mean or concat, got {self.dense_pool!r}")
-        if not self.fusion_cold_start and not self.fusion_history_sets:
-            raise ValueError("fusion_cold_start off needs fusion_history_sets (the attention on the "
-                             "history's sets alone)")
         if self.head_stride not in (1, 2):
             raise ValueError(f"head_stride must be 1 or 2, got {self.head_stride}")
         if self.head_stride == 2 and (self.diffusion_kernel or self.grid.rows % 2 or self.grid.cols % 2

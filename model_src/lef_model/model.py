@@ -35,7 +35,6 @@ class FusionStage(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.history_sets = cfg.fusion_history_sets
-        self.cold_start = cfg.fusion_cold_start
         self.join = HistoryFusion(d, cfg.time_dim)
         cross = cfg.attention != "self" and cfg.window_fusion
         self.memory = nn.Linear(d + cfg.time_dim, d) if cross else None
@@ -48,7 +47,7 @@ class FusionStage(nn.Module):
                 nn.init.zeros_(layer.bias)
 
     def forward(self, x: Tensor, history: Tensor, hist_index: Tensor, dt: Tensor, level) -> Tensor:
-        fused, has = self.join(x, history, hist_index, dt, cold_start=self.cold_start)
+        fused, has = self.join(x, history, hist_index, dt)
         fused = mask_rows(fused, level.valid)
         if self.attention is None:
             return fused
@@ -60,9 +59,8 @@ class FusionStage(nn.Module):
         if not self.history_sets:
             return self.attention(fused, level.valid, part, memory, has)
         with_history = take(pad_rows(has[:, None].to(fused.dtype)), part.slot_token)[:, 0] > 0  # per slot
-        chosen = with_history.reshape(-1, part.set_size).any(dim=1)
-        if self.cold_start:  # a cold start (no history token: the first frame, a reset) runs every set
-            chosen = chosen | ~has.any()
+        # a cold start (no history token anywhere: the first frame, a reset) runs the layer on every set
+        chosen = with_history.reshape(-1, part.set_size).any(dim=1) | ~has.any()
         sub, rows = part.restrict(chosen)
         x = take(pad_rows(fused), rows)  # (m, d): the empty slots read the zero row
         valid = take(pad_rows(level.valid[:, None].to(fused.dtype)), rows)[:, 0] > 0

@@ -400,19 +400,18 @@ def test_an_old_config_reads_as_the_sincos_heading_and_the_axis_head_adds_only_t
         small_config(heading="euler")
 
 
-def _full_and_restricted_fusion(cfg, inputs_of, **restriction) -> dict:
-    """The fusion stage's input ("input"), output and its join's (output, has-history) for one frame, from a
-    model with the full fusion layer ("full") and the same weights with fusion_history_sets, or the given
-    restriction ("restricted"). inputs_of(full) makes the frame's inputs."""
+def _full_and_restricted_fusion(cfg, inputs_of) -> dict:
+    """The fusion stage's output and its join's (output, has-history) for one frame, from a model with the
+    full fusion layer ("full") and the same weights with fusion_history_sets ("restricted").
+    inputs_of(full) makes the frame's inputs."""
     full = _model(cfg)
-    restricted = LEF(replace(cfg, **(restriction or {"fusion_history_sets": True}))).eval()
+    restricted = LEF(replace(cfg, fusion_history_sets=True)).eval()
     restricted.load_state_dict(full.state_dict())
     seen = {}
     with torch.no_grad():
         inputs = inputs_of(full)
         for name, model in (("full", full), ("restricted", restricted)):
-            hooks = [model.fusion.register_forward_hook(
-                         lambda m, a, out, n=name: seen.update({n: out, "input": a[0]})),
+            hooks = [model.fusion.register_forward_hook(lambda m, a, out, n=name: seen.__setitem__(n, out)),
                      model.fusion.join.register_forward_hook(
                          lambda m, a, out, n=name: seen.__setitem__(n + "_join", out))]
             model(inputs)
@@ -421,22 +420,20 @@ def _full_and_restricted_fusion(cfg, inputs_of, **restriction) -> dict:
     return seen
 
 
-def _warm_frame(cfg, rng):
-    """inputs_of for a frame whose history covers 30 cells in one corner of the grid."""
+def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history():
+    """With fusion_history_sets, every token that holds history (and every other token of its attention
+    set) gets the full fusion layer's output, and the tokens of the other sets keep the join's output."""
+    cfg = small_config()
+    rng = np.random.default_rng(5)
+
     def with_history(full):
         state = _state(full(frame_inputs(cfg, random_points(rng, 3000))))
         state[c.HISTORY_VALID][:30] = True  # history in one corner of the grid (column 3, rows 0-29)
         state[c.HISTORY_COORDS][:30] = np.stack([np.arange(30), np.full(30, 3)], 1)
         state[c.HISTORY_FEATURES][:30] = rng.normal(size=(30, cfg.d_model))
         return frame_inputs(cfg, random_points(rng, 3000), state, np.eye(4), 0.1)
-    return with_history
 
-
-def test_fusion_on_the_history_sets_alone_changes_only_the_sets_without_history():
-    """With fusion_history_sets, every token that holds history (and every other token of its attention
-    set) gets the full fusion layer's output, and the tokens of the other sets keep the join's output."""
-    cfg = small_config()
-    seen = _full_and_restricted_fusion(cfg, _warm_frame(cfg, np.random.default_rng(5)))
+    seen = _full_and_restricted_fusion(cfg, with_history)
     joined, has = seen["restricted_join"]
     assert has.sum() > 10  # the history reached tokens
     as_full = (seen["restricted"] - seen["full"]).abs().amax(dim=1) < 1e-5
@@ -454,28 +451,3 @@ def test_fusion_on_the_history_sets_runs_on_every_set_at_a_cold_start():
     assert not has.any()
     assert (seen["full"] - joined).abs().amax() > 1e-3  # the layer changes the tokens
     assert (seen["restricted"] - seen["full"]).abs().amax() < 1e-5
-
-
-def test_fusion_without_its_cold_start_passes_a_frame_with_no_history_unchanged():
-    """With fusion_cold_start off, a frame with no history passes the fusion stage unchanged (the
-    single-frame network on the same weights), where the stage with it changes every token."""
-    cfg = small_config()
-    seen = _full_and_restricted_fusion(
-        cfg, lambda full: frame_inputs(cfg, random_points(np.random.default_rng(6), 3000)),
-        fusion_history_sets=True, fusion_cold_start=False)
-    assert not seen["restricted_join"][1].any()
-    assert torch.equal(seen["restricted"], seen["input"])
-    assert (seen["full"] - seen["input"]).abs().amax() > 1e-3
-
-
-def test_fusion_without_its_cold_start_runs_a_frame_with_history_as_with_it():
-    """On a frame with history, fusion_cold_start off changes nothing: the join and the attention on the
-    history's sets give what they give with it on."""
-    cfg = small_config(fusion_history_sets=True)
-    seen = _full_and_restricted_fusion(cfg, _warm_frame(cfg, np.random.default_rng(5)),
-                                       fusion_history_sets=True, fusion_cold_start=False)
-    assert seen["restricted_join"][1].sum() > 10
-    assert (seen["restricted"] - seen["full"]).abs().amax() < 1e-5
-    assert (seen["restricted"] - seen["input"]).abs().amax() > 1e-3
-    with pytest.raises(ValueError, match="fusion_history_sets"):
-        small_config(fusion_cold_start=False)

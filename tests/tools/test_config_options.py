@@ -37,7 +37,7 @@ def test_every_marked_field_is_an_option_with_its_help_and_default(capsys):
             assert " ".join(f.metadata["help"].split())[:40] in text, f.name
     assert "(default 2400)" in text and "(default 0,2,1,1)" in text and "(default off)" in text
     assert {f.name for f in marked_fields(ModelConfig)} | {f.name for f in marked_fields(TrainConfig)} == \
-        set(GIVEN) | {"diffusion_sparse", "window_fusion", "fusion_history_sets", "fusion_cold_start"}
+        set(GIVEN) | {"diffusion_sparse", "window_fusion", "fusion_history_sets"}
 
 
 def test_options_not_given_leave_the_config_defaults():
