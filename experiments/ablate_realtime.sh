@@ -3,7 +3,8 @@
 # trains and scores experiments/ablations_rt.json into runs/ablations_rt/ (about 6-7 hours of one core, over
 # several sessions; lef ablate resumes), then copies its tables to results/ablations/.
 # `bash experiments/ablate_realtime.sh save` keeps the plan's state in the repository between sessions:
-# results.json (the scored runs) and the folder of the run under way, in checkpoints/ablation/ (< 10 MB);
+# results.json (the scored runs), latency.json (the latency column) and the folder of the run under way,
+# in checkpoints/ablation/ (< 10 MB);
 # a call on a fresh clone starts from it.
 set -euo pipefail
 OUT=runs/ablations_rt
@@ -12,6 +13,7 @@ PLAN=experiments/ablations_rt.json
 if [ "${1:-}" = save ]; then
   rm -rf $STATE && mkdir -p $STATE/runs
   [ -f $OUT/results.json ] && cp $OUT/results.json $STATE/
+  [ -f $OUT/latency.json ] && cp $OUT/latency.json $STATE/
   for run in $OUT/runs/*/; do
     name=$(basename $run)
     if ! python - "$OUT/results.json" "$name" <<'PY'
@@ -33,5 +35,6 @@ PY
 fi
 mkdir -p $OUT
 if [ -d $STATE ] && [ ! -f $OUT/results.json ]; then cp -r $STATE/. $OUT/; fi
+[ -f $OUT/latency.json ] || lef ablate $PLAN -o $OUT --latency  # the latency column: every run in one pass
 lef ablate $PLAN -o $OUT
-cp $OUT/results.json $OUT/RESULTS.md results/ablations/
+cp $OUT/results.json $OUT/RESULTS.md $OUT/latency.json results/ablations/

@@ -9,7 +9,16 @@ import pytest
 import torch
 from lef_model.data import fixed_history
 from lef_runtime.errors import InputError
-from lef_tools.ablation import load_plan, model_config, rewrite_tables, run_plan, train_config
+from lef_tools.ablation import (
+    _latency,
+    format_tables,
+    load_plan,
+    model_config,
+    rewrite_tables,
+    run_plan,
+    train_config,
+    write_latency,
+)
 from model_fixtures import SMALL_GRID, frame_inputs, random_points, small_config
 
 GRID_KEYS = ("x_min", "x_max", "y_min", "y_max", "max_pillars", "max_points_per_pillar", "history_size",
@@ -105,6 +114,39 @@ def test_a_second_call_keeps_the_scored_runs_without_their_folders_and_resumes_t
     assert trained == [3]  # lef's last step only; single neither trained nor scored again
     assert again["runs"]["single"] == first["runs"]["single"]
     assert again["runs"]["lef"]["seeds"]["0"]["curve"] == first["runs"]["lef"]["seeds"]["0"]["curve"]
+
+
+def test_latency_times_every_run_in_one_pass_and_fills_the_tables_column(tmp_path):
+    """lef ablate --latency: every run's step timed on the same frames, in units of the first run's; the
+    tables' latency column shows them, "-" without them, and a plan whose runs changed does not take
+    them (nor is a latency column scored at lenient thresholds)."""
+    tables = [{"title": "fusion", "paper": "-", "columns": ["overall", "latency"],
+               "runs": ["single", "stacking", "lef"]}]
+    plan = _plan(tmp_path, tables=tables)
+    out = tmp_path / "out"
+    latency = write_latency(plan, out, frames=2)
+    runs = latency["runs"]
+    assert set(runs) == {"single", "stacking", "lef", "lef_fixed"} and latency["frames"] == 2
+    assert runs["single"]["ratio"] == 1.0
+    assert all(0 < r["p50_ms"] <= r["p90_ms"] for r in runs.values())
+    assert json.loads((out / "latency.json").read_text())["latency"] == latency
+    results = {"plan": load_plan(plan), "runs": {}}
+    row = next(line for line in format_tables(results, latency).splitlines() if line.startswith("| stacking"))
+    timed = runs["stacking"]
+    assert row == f"| stacking | - | - | - | - | {timed['p50_ms']:.0f} ({timed['ratio']:.2f}) |"
+    assert "| stacking | - | - | - | - | - |" in format_tables(results)
+    assert not (out / "RESULTS.md").exists()  # no results.json yet: nothing to tabulate
+    (out / "results.json").write_text(json.dumps(results))
+    rewrite_tables(plan, out)
+    assert "latency ms (×)" in (out / "RESULTS.md").read_text()
+    assert f"({runs['lef']['ratio']:.2f}) |" in (out / "RESULTS.md").read_text()
+    original = results["plan"]
+    changed = load_plan(_plan(tmp_path, tables=tables, runs=[{"name": "single", "fusion": "none"},
+                                                            {"name": "stacking", "fusion": "none"},
+                                                            {"name": "lef", "fusion": "late_to_early"}]))
+    assert _latency(changed, out) is None and _latency(original, out) == latency
+    with pytest.raises(InputError, match="latency@lenient"):
+        load_plan(_plan(tmp_path, tables=[{"title": "t", "runs": ["lef"], "columns": ["latency@lenient"]}]))
 
 
 def test_plans_with_unknown_runs_columns_or_training_seeds_are_refused(tmp_path):

@@ -12,12 +12,14 @@ A plan (JSON, see experiments/ablations.json) holds:
   "runs": [{"name", "fusion", "attention"?, "model"?, "train"?, "seeds"?}]: one variant each, trained
           once per training seed (default [0]);
   "tables": [{"title", "paper", "runs", "columns"}]: which runs a table compares, and on what
-          ("overall", "large", "medium", "small", "speed", "history", "tokens"; any but "tokens" with
-          the suffix "@lenient": the same, scored at "lenient_iou").
+          ("overall", "large", "medium", "small", "speed", "history", "tokens", "latency"; any but
+          "tokens" and "latency" with the suffix "@lenient": the same, scored at "lenient_iou").
   "eval" may also give "curve_steps": steps at which every run is also scored part-way (a learning curve,
           to show where the ordering of the variants settles), and "shipped_capacities": true, to score
           every checkpoint at the capacities that ship (config.SHIP_DEFAULTS) rather than those it
           trained with.
+The "latency" column is `time_variants`' (`lef ablate PLAN -o OUT_DIR --latency`, kept apart in
+OUT_DIR/latency.json): every run's step timed in one pass on the same frames, the runs taking turns.
 A second call goes on where the first stopped: the runs it already scored (results.json, same plan) are
 kept without their folders, and a run folder's checkpoint resumes its training.
 """
@@ -31,10 +33,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
+from lef_model import LEF
 from lef_model.backend import TorchBackend
 from lef_model.checkpoint import at_shipped_capacities, load_checkpoint
 from lef_model.config import ModelConfig, default_config, variant_config
-from lef_model.train import StepCallback, TrainConfig, train
+from lef_model.train import StepCallback, TrainConfig, initialise_from, train
 from lef_runtime.errors import InputError
 from lef_runtime.stacking import StackingDetector, detector_for
 from lef_sim.evaluation import check_seeds, ground_truth_of, run_sequence
@@ -43,7 +47,8 @@ from lef_sim.progress import Progress, quiet
 from lef_sim.sim import simulate_sequence
 
 SCORE_THRESHOLD = 0.05  # every run is scored on its detections above this (as `lef eval --score-threshold`)
-COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens")
+COLUMNS = ("overall", "large", "medium", "small", "speed", "history", "tokens", "latency")
+LATENCY_FILE = "latency.json"  # time_variants' output, in the plan's output folder
 LENIENT = "@lenient"  # column suffix: scored at the plan's "lenient_iou" thresholds
 
 
@@ -58,7 +63,7 @@ def load_plan(path: str | Path) -> dict:
         raise InputError(str(path), "distinct run names", str(names))
     for table in plan["tables"]:
         unknown = set(table["runs"]) - set(names)
-        allowed = set(COLUMNS) | ({col + LENIENT for col in COLUMNS if col != "tokens"}
+        allowed = set(COLUMNS) | ({col + LENIENT for col in COLUMNS if col not in ("tokens", "latency")}
                                   if "lenient_iou" in plan["eval"] else set())
         bad = set(table["columns"]) - allowed
         if unknown or bad:
@@ -153,6 +158,68 @@ def evaluate_checkpoint(checkpoint: Path, seeds: list[int], frames: int, history
             "seconds": time.monotonic() - began}
 
 
+def time_variants(plan: dict, frames: int = 20, warmup: int = 3, threads: int = 1, seed: int = 0,
+                  progress: Progress = quiet) -> dict:
+    """Every run's `Detector.step` (voxelization, the PyTorch model, decoding) on the same validation
+    frames, in one pass: frame by frame, each run's loop steps in turn, so that the host's speed, which
+    drifts over the hours a plan trains, is the same for all. Each model is the run's architecture with
+    the weights its training starts from (the plan's "init", where shapes fit; the rest as initialised),
+    at the capacities it is scored at: the time depends on the architecture and on the token counts, not
+    on the training (the foreground tokens that make the history come from the same segmentation head).
+    Returns {"frames", "warmup", "threads", "seed", "runs": {name: {"p50_ms", "p90_ms", "ratio"}}} with
+    ratio = p50 / the first run's p50."""
+    torch.set_num_threads(threads)
+    init = plan.get("train", {}).get("init")
+    shipped = bool(plan["eval"].get("shipped_capacities", False))
+    loops = {}
+    for run in plan["runs"]:
+        cfg = model_config(plan, run)
+        model = LEF(cfg).eval()
+        if init:
+            initialise_from(model, init)
+        if shipped:
+            model = at_shipped_capacities(model)
+        loops[run["name"]] = detector_for(TorchBackend(model), sweeps=cfg.stack_frames,
+                                          score_threshold=SCORE_THRESHOLD, nms_iou=None)
+    times: dict[str, list[float]] = {name: [] for name in loops}
+    sequence = simulate_sequence(seed, warmup + frames).frames
+    with torch.no_grad():
+        for t, frame in enumerate(progress(sequence, "latency", len(sequence), "frame")):
+            for name, loop in loops.items():
+                began = time.perf_counter()
+                loop.step(frame.points, frame.pose, frame.timestamp)
+                if t >= warmup:
+                    times[name].append(1e3 * (time.perf_counter() - began))
+    first = float(np.median(next(iter(times.values()))))
+    return {"frames": frames, "warmup": warmup, "threads": threads, "seed": seed,
+            "runs": {name: {"p50_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)),
+                            "ratio": float(np.median(t)) / first} for name, t in times.items()}}
+
+
+def _latency(plan: dict, out: Path) -> dict | None:
+    """out/latency.json where it timed this plan's runs, else None."""
+    path = out / LATENCY_FILE
+    if not path.is_file():
+        return None
+    stored = json.loads(path.read_text())
+    same = all(stored.get("plan", {}).get(key) == plan.get(key) for key in ("model", "train", "runs"))
+    return stored["latency"] if same else None
+
+
+def write_latency(plan_path: str | Path, out_dir: str | Path, frames: int = 20, threads: int = 1,
+                  progress: Progress = quiet) -> dict:
+    """time_variants into out_dir/latency.json, and RESULTS.md again where out_dir has results.json."""
+    plan = load_plan(plan_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    latency = time_variants(plan, frames=frames, threads=threads, progress=progress)
+    (out / LATENCY_FILE).write_text(json.dumps({"plan": plan, "latency": latency}, indent=2))
+    if (out / "results.json").is_file():
+        results = json.loads((out / "results.json").read_text())
+        (out / "RESULTS.md").write_text(format_tables(results, latency))
+    return latency
+
+
 def _metric(results: dict, column: str, level: str = "LEVEL_2") -> dict[str, float | None]:
     """3D AP and BEV AP of a column: overall (mean over classes), a vehicle size bucket or speed buckets."""
     if column == "overall":
@@ -217,7 +284,7 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
                     for n in lengths}
             entry["seeds"][str(seed)] = scores
             (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "RESULTS.md").write_text(format_tables(results))
+    (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
     return results
 
 
@@ -258,7 +325,7 @@ def rewrite_tables(plan_path: str | Path, out_dir: str | Path) -> dict:
                              "(only 'tables' and 'about' may change)", json.dumps(plan.get(key))[:200])
     results["plan"] = plan
     stored.write_text(json.dumps(results, indent=2))
-    (out / "RESULTS.md").write_text(format_tables(results))
+    (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
     return results
 
 
@@ -317,8 +384,9 @@ def _cells(column: str, lengths: list[int]) -> list[tuple[str, Callable[[dict], 
     return [("history tokens / step", lambda s: s["full"]["history_tokens"], _mean_count)]
 
 
-def format_tables(results: dict) -> str:
-    """Every table of the plan as Markdown: AP x 100, mean ± std over training seeds."""
+def format_tables(results: dict, latency: dict | None = None) -> str:
+    """Every table of the plan as Markdown: AP x 100, mean ± std over training seeds; the latency column
+    from time_variants' output ("-" without it)."""
     plan, runs = results["plan"], results["runs"]
     lengths = plan["eval"].get("frame_lengths", [])
     lines = ["# Ablations on the synthetic benchmark", "",
@@ -333,16 +401,25 @@ def format_tables(results: dict) -> str:
         lenient = [col for col in table["columns"] if col.endswith(LENIENT)]
         for columns in (standard, lenient):  # a second table for the lenient columns keeps rows short
             if columns:
-                lines += _table(columns, table["runs"], runs, lengths) + [""]
+                lines += _table(columns, table["runs"], runs, lengths, latency) + [""]
+    if latency and any("latency" in t["columns"] for t in plan["tables"]):
+        lines += [f"Latency: `Detector.step` p50 on validation seed {latency['seed']}, {latency['frames']} "
+                  f"frames after {latency['warmup']}, {latency['threads']} thread(s), PyTorch; every run "
+                  "timed in one pass, taking turns frame by frame (`lef ablate --latency`); × the first "
+                  "run's.", ""]
     return "\n".join(lines)
 
 
-def _table(columns: list[str], names: list[str], runs: dict, lengths: list[int]) -> list[str]:
-    cells = [cell for col in columns for cell in _cells(col, lengths)]
-    header = ["run"] + [head for head, _, _ in cells]
+def _table(columns: list[str], names: list[str], runs: dict, lengths: list[int],
+           latency: dict | None = None) -> list[str]:
+    cells = [cell for col in columns if col != "latency" for cell in _cells(col, lengths)]
+    header = ["run"] + [head for head, _, _ in cells] + (["latency ms (×)"] if "latency" in columns else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in names:
         per_seed = list(runs.get(name, {}).get("seeds", {}).values())
         row = [name] + [fmt([value(s) for s in per_seed]) for _, value, fmt in cells]
+        if "latency" in columns:
+            timed = (latency or {}).get("runs", {}).get(name)
+            row.append(f"{timed['p50_ms']:.0f} ({timed['ratio']:.2f})" if timed else "-")
         lines.append("| " + " | ".join(row) + " |")
     return lines

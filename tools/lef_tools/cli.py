@@ -239,12 +239,23 @@ def _add_ablate(p: argparse.ArgumentParser) -> None:
                 required=True)
     p.add_argument("--tables-only", action="store_true",
                    help="only rewrite RESULTS.md from out_dir/results.json with the plan's edited tables")
+    p.add_argument("--latency", action="store_true",
+                   help="only time every run's step, in one pass on the same validation frames (the runs "
+                   "taking turns; each its architecture with the plan's init weights), into "
+                   "out_dir/latency.json: the tables' latency column")
+    p.add_argument("--latency-frames", type=COUNT, default=20,
+                   help="frames timed for --latency, after 3 untimed ones (default 20)")
+    p.add_argument("--threads", type=COUNT, default=1, help="PyTorch threads for --latency (default 1)")
 
 
 def _run_ablate(args: argparse.Namespace) -> int:
     _train_extra("ablate")
-    from lef_tools.ablation import rewrite_tables, run_plan
+    from lef_tools.ablation import LATENCY_FILE, rewrite_tables, run_plan, write_latency
 
+    if args.latency:
+        write_latency(args.plan, args.output, frames=args.latency_frames, threads=args.threads, progress=bars)
+        print(f"wrote {Path(args.output) / LATENCY_FILE}")
+        return 0
     if args.tables_only:
         rewrite_tables(args.plan, args.output)
     else:
