@@ -8,22 +8,24 @@ graph's medians in ms, its p50 over all frames and rounds and its ratio to the l
 writes the same to OUT.
 """
 
+import argparse
 import json
-import sys
 
 import numpy as np
 from lef_runtime import contract as c
 from lef_tools.compare import alternate, fit_pillars, graph_inputs, recording_frames
 
 ROUNDS = 6
-args = sys.argv[1:]
-out = args.pop(args.index("--json") + 1) if "--json" in args else None
-pillars = int(args.pop(args.index("--pillars") + 1)) if "--pillars" in args else None
-args = [a for a in args if a not in ("--json", "--pillars")]
-graphs = [a for a in args if a.endswith(".onnx")]
-rest = [a for a in args if not a.endswith(".onnx")]
+parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+parser.add_argument("inputs", nargs="+", help="two or more .onnx graphs, then [RECORDING] [THREADS]")
+parser.add_argument("--pillars", type=int, help="every graph gets the same first N pillars of each frame")
+parser.add_argument("--json", help="write the report to this file")
+args = parser.parse_args()
+graphs = [a for a in args.inputs if a.endswith(".onnx")]
+rest = [a for a in args.inputs if not a.endswith(".onnx")]
 recording = rest[0] if rest else "../shared/data/real/kitti_object/velodyne"
 threads = int(rest[1]) if len(rest) > 1 else 1
+pillars, out = args.pillars, args.json
 feeds = graph_inputs(graphs[0], recording_frames(recording, 6), 1, threads)
 if pillars:  # the first N rows, zero-padded back to the capacity (the graph drops rows with no point)
     feeds = [fit_pillars(fit_pillars(f, pillars), len(f[c.NUM_POINTS])) for f in feeds]

@@ -190,10 +190,11 @@ def time_variants(plan: dict, frames: int = 20, warmup: int = 3, threads: int = 
                 loop.step(frame.points, frame.pose, frame.timestamp)
                 if t >= warmup:
                     times[name].append(1e3 * (time.perf_counter() - began))
-    first = float(np.median(next(iter(times.values()))))
+    p50 = {name: float(np.median(t)) for name, t in times.items()}
+    first = next(iter(p50.values()))
     return {"frames": frames, "warmup": warmup, "threads": threads, "seed": seed,
-            "runs": {name: {"p50_ms": float(np.median(t)), "p90_ms": float(np.percentile(t, 90)),
-                            "ratio": float(np.median(t)) / first} for name, t in times.items()}}
+            "runs": {name: {"p50_ms": p50[name], "p90_ms": float(np.percentile(t, 90)),
+                            "ratio": p50[name] / first} for name, t in times.items()}}
 
 
 def _latency(plan: dict, out: Path) -> dict | None:
