@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The paper's ablations on the shipped real-time architecture (#38): `bash experiments/ablate_realtime.sh`
 # trains and scores experiments/ablations_rt.json into runs/ablations_rt/ (about 6-7 hours of one core, over
-# several sessions; lef ablate resumes), then copies its tables to results/ablations/.
+# several sessions; lef ablate resumes), then copies its tables to results/ablations/. Started a second time
+# beside the first (one a core), it trains the next run the first is not training; the call that ends last
+# copies the whole tables.
 # `bash experiments/ablate_realtime.sh save` keeps the plan's state in the repository between sessions:
 # results.json (the scored runs), latency.json (the latency column) and the folder of the run under way,
 # in checkpoints/ablation/ (< 10 MB);

@@ -10,6 +10,7 @@ import torch
 from lef_model.data import fixed_history
 from lef_runtime.errors import InputError
 from lef_tools.ablation import (
+    _claimed,
     _latency,
     format_tables,
     load_plan,
@@ -114,6 +115,36 @@ def test_a_second_call_keeps_the_scored_runs_without_their_folders_and_resumes_t
     assert trained == [3]  # lef's last step only; single neither trained nor scored again
     assert again["runs"]["single"] == first["runs"]["single"]
     assert again["runs"]["lef"]["seeds"]["0"]["curve"] == first["runs"]["lef"]["seeds"]["0"]["curve"]
+
+
+def test_calls_side_by_side_share_the_runs_and_keep_each_others_scores(tmp_path):
+    """Two calls on one folder: a run another call holds (its folder's lock) is passed over, and a score
+    the other call stores while this one trains is kept when this one stores its own."""
+    import shutil
+
+    runs = [{"name": "single", "fusion": "none"}, {"name": "lef", "fusion": "late_to_early"}]
+    tables = [{"title": "t", "paper": "-", "columns": ["overall"], "runs": ["single", "lef"]}]
+    plan = _plan(tmp_path, runs=runs, eval={"seeds": [0], "frames": 3}, tables=tables)
+    out = tmp_path / "out"
+    inner: list[dict] = []
+
+    def during_single(step, last, losses):  # the other call, run while this one trains single
+        if not inner:
+            inner.append(run_plan(plan, out))
+
+    with _claimed(out / "runs" / "single-seed0") as mine:  # as if another call were training single
+        assert mine
+        first = run_plan(plan, out)
+    assert first["runs"]["single"]["seeds"] == {} and set(first["runs"]["lef"]["seeds"]) == {"0"}
+    (out / "results.json").unlink()  # again from nothing, the other call starting while single trains
+    shutil.rmtree(out / "runs")
+    first = run_plan(plan, out, on_step=during_single)
+    assert inner[0]["runs"]["single"]["seeds"] == {}  # held by the first call: passed over
+    assert inner[0]["runs"]["lef"]["seeds"]["0"]["steps_trained_this_call"] == TINY_TRAIN["steps"]
+    assert first["runs"]["single"]["seeds"]["0"]["steps_trained_this_call"] == TINY_TRAIN["steps"]
+    stored = json.loads((out / "results.json").read_text())["runs"]
+    assert stored == first["runs"] and stored["lef"] == inner[0]["runs"]["lef"]  # lef kept, not trained twice
+    assert "| single |" in (out / "RESULTS.md").read_text() and "| lef |" in (out / "RESULTS.md").read_text()
 
 
 def test_latency_times_every_run_in_one_pass_and_fills_the_tables_column(tmp_path):

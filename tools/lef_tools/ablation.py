@@ -21,14 +21,20 @@ A plan (JSON, see experiments/ablations.json) holds:
 The "latency" column is `time_variants`' (`lef ablate PLAN -o OUT_DIR --latency`, kept apart in
 OUT_DIR/latency.json): every run's step timed in one pass on the same frames, the runs taking turns.
 A second call goes on where the first stopped: the runs it already scored (results.json, same plan) are
-kept without their folders, and a run folder's checkpoint resumes its training.
+kept without their folders, and a run folder's checkpoint resumes its training. Calls may also run side by
+side on one folder (one a core): each claims the run it trains (a lock on its folder, released when the
+process ends, however it ends), passes over the runs another call holds, and stores each score into the
+results.json on disk under a lock, so that no call's scores overwrite another's.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -241,52 +247,99 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
     plan = load_plan(plan_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for run in plan["runs"]:
+        for seed in run.get("seeds", [0]):
+            if _scored(plan, out, run, seed):  # by an earlier or a parallel call: its folder may be gone
+                continue
+            with _claimed(run_folder(out, run, seed)) as mine:
+                if mine and not _scored(plan, out, run, seed):  # else a parallel call holds it or scored it
+                    _train_and_score(plan, run, seed, out, progress, on_step)
+    with _results_lock(out):
+        results = _merged(plan, out / "results.json", {})
+    (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
+    return results
+
+
+def _train_and_score(plan: dict, run: dict, seed: int, out: Path, progress: Progress,
+                     on_step: StepCallback | None) -> None:
+    """Train one run of the plan (or resume it), score it and store its scores into out/results.json."""
     ev = plan["eval"]
     seeds, frames, lengths = ev["seeds"], ev["frames"], ev.get("frame_lengths", [])
     needs_history = {name for t in plan["tables"] for col in t["columns"]
                      if col.removesuffix(LENIENT) == "history" for name in t["runs"]}
-    stored = _stored_runs(plan, out / "results.json")
-    results: dict = {"plan": plan, "runs": {}}
+    began, steps = time.monotonic(), []
+
+    def counted(step: int, last: int, losses: dict, steps: list = steps) -> None:
+        steps.append(step)
+        if on_step is not None:
+            on_step(step, last, losses)
+
+    lenient, shipped = ev.get("lenient_iou"), bool(ev.get("shipped_capacities", False))
+    folder = run_folder(out, run, seed)
+    curve_file = folder / "curve.json"  # the part-way scores, kept as they are made
+    curve = json.loads(curve_file.read_text()) if curve_file.is_file() else {}
+    for at in ev.get("curve_steps", []):  # the learning curve: scored part-way, then trained on
+        if str(at) in curve or _trained_steps(folder) > at:
+            continue
+        ckpt = train(replace(train_config(plan, run, seed), stop_step=at), folder, on_step=counted)
+        curve[str(at)] = _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
+                                                      progress=progress, shipped_capacities=shipped))
+        curve_file.write_text(json.dumps(curve, indent=2))
+    ckpt = train_run(plan, run, seed, out, counted)
+    trained_s = time.monotonic() - began
+    scores = {"train_seconds_this_call": trained_s, "steps_trained_this_call": len(steps),
+              "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
+                                                   progress=progress, shipped_capacities=shipped)),
+              **({"curve": curve} if curve else {})}
+    if run["name"] in needs_history:
+        start, stride = max(lengths, default=1) - 1, ev.get("stride", 1)
+        scores["by_history"] = {  # keyed by frames seen; scored after n - 1 earlier frames
+            str(n): _summary(evaluate_checkpoint(ckpt, seeds, frames, n - 1, stride, start, lenient,
+                                                 progress, shipped))
+            for n in lengths}
+    with _results_lock(out):
+        results = _merged(plan, out / "results.json", {(run["name"], str(seed)): scores})
+        temporary = out / "results.json.tmp"
+        temporary.write_text(json.dumps(results, indent=2))
+        os.replace(temporary, out / "results.json")  # never half written
+
+
+def _scored(plan: dict, out: Path, run: dict, seed: int) -> bool:
+    return str(seed) in _stored_runs(plan, out / "results.json").get(run["name"], {})
+
+
+@contextmanager
+def _claimed(folder: Path) -> Iterator[bool]:
+    """Whether this process may train the run in `folder`: True while it holds the folder's lock, False
+    where another process holds it. The operating system drops the lock when its process ends."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "claim.lock", "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+
+
+@contextmanager
+def _results_lock(out: Path) -> Iterator[None]:
+    """Held while results.json is read and written again, so that parallel calls add to it in turn."""
+    with open(out / "results.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+
+
+def _merged(plan: dict, path: Path, new: dict[tuple[str, str], dict]) -> dict:
+    """The plan's results: the scores stored in `path` (same plan) with `new` ((run, seed): scores) added,
+    in the plan's order of runs and seeds."""
+    stored = _stored_runs(plan, path)
+    runs = {}
     for run in plan["runs"]:
-        entry = results["runs"].setdefault(run["name"], {"seeds": {}})
-        for seed in run.get("seeds", [0]):
-            if str(seed) in stored.get(run["name"], {}):  # scored by an earlier call: its folder may be gone
-                entry["seeds"][str(seed)] = stored[run["name"]][str(seed)]
-                continue
-            began, steps = time.monotonic(), []
-
-            def counted(step: int, last: int, losses: dict, steps: list = steps) -> None:
-                steps.append(step)
-                if on_step is not None:
-                    on_step(step, last, losses)
-
-            lenient, shipped = ev.get("lenient_iou"), bool(ev.get("shipped_capacities", False))
-            folder = run_folder(out, run, seed)
-            curve_file = folder / "curve.json"  # the part-way scores, kept as they are made
-            curve = json.loads(curve_file.read_text()) if curve_file.is_file() else {}
-            for at in ev.get("curve_steps", []):  # the learning curve: scored part-way, then trained on
-                if str(at) in curve or _trained_steps(folder) > at:
-                    continue
-                ckpt = train(replace(train_config(plan, run, seed), stop_step=at), folder, on_step=counted)
-                curve[str(at)] = _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
-                                                              progress=progress, shipped_capacities=shipped))
-                curve_file.write_text(json.dumps(curve, indent=2))
-            ckpt = train_run(plan, run, seed, out, counted)
-            trained_s = time.monotonic() - began
-            scores = {"train_seconds_this_call": trained_s, "steps_trained_this_call": len(steps),
-                      "full": _summary(evaluate_checkpoint(ckpt, seeds, frames, lenient_iou=lenient,
-                                                           progress=progress, shipped_capacities=shipped)),
-                      **({"curve": curve} if curve else {})}
-            if run["name"] in needs_history:
-                start, stride = max(lengths, default=1) - 1, ev.get("stride", 1)
-                scores["by_history"] = {  # keyed by frames seen; scored after n - 1 earlier frames
-                    str(n): _summary(evaluate_checkpoint(ckpt, seeds, frames, n - 1, stride, start, lenient,
-                                                         progress, shipped))
-                    for n in lengths}
-            entry["seeds"][str(seed)] = scores
-            (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
-    return results
+        name = run["name"]
+        seeds = {**stored.get(name, {}), **{seed: v for (n, seed), v in new.items() if n == name}}
+        runs[name] = {"seeds": {str(s): seeds[str(s)] for s in run.get("seeds", [0]) if str(s) in seeds}}
+    return {"plan": plan, "runs": runs}
 
 
 def _trained_steps(folder: Path) -> int:
