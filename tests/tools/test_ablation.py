@@ -11,6 +11,7 @@ from lef_model.data import fixed_history
 from lef_runtime.errors import InputError
 from lef_tools.ablation import (
     _claimed,
+    _fmt,
     _latency,
     format_tables,
     load_plan,
@@ -115,6 +116,11 @@ def test_a_second_call_keeps_the_scored_runs_without_their_folders_and_resumes_t
     assert trained == [3]  # lef's last step only; single neither trained nor scored again
     assert again["runs"]["single"] == first["runs"]["single"]
     assert again["runs"]["lef"]["seeds"]["0"]["curve"] == first["runs"]["lef"]["seeds"]["0"]["curve"]
+    rows = [line for line in (out / "RESULTS.md").read_text().split("## Learning curve")[1].splitlines()
+            if line.startswith("| ")]
+    assert "overall L1 3D at step 1 | overall L1 3D at step 3 |" in rows[0]
+    curve = again["runs"]["lef"]["seeds"]["0"]["curve"]["1"]["columns"]["overall"]["LEVEL_1"]["3d"]
+    assert rows[2].startswith(f"| lef | {_fmt([curve])} | ")
 
 
 def test_calls_side_by_side_share_the_runs_and_keep_each_others_scores(tmp_path):

@@ -456,12 +456,37 @@ def format_tables(results: dict, latency: dict | None = None) -> str:
         for columns in (standard, lenient):  # a second table for the lenient columns keeps rows short
             if columns:
                 lines += _table(columns, table["runs"], runs, lengths, latency) + [""]
+    if plan["eval"].get("curve_steps"):
+        lines += _curve_table(plan, runs) + [""]
     if latency and any("latency" in t["columns"] for t in plan["tables"]):
         lines += [f"Latency: `Detector.step` p50 on validation seed {latency['seed']}, {latency['frames']} "
                   f"frames after {latency['warmup']}, {latency['threads']} thread(s), PyTorch; every run "
                   "timed in one pass, taking turns frame by frame (`lef ablate --latency`); × the first "
                   "run's.", ""]
     return "\n".join(lines)
+
+
+def _curve_table(plan: dict, runs: dict) -> list[str]:
+    """Every run's LEVEL_1 3D AP at each step of eval "curve_steps" and at the end of its training: whether
+    the orderings of the tables hold while the runs train."""
+    steps = [str(at) for at in plan["eval"]["curve_steps"]]
+    end = str(plan.get("train", {}).get("steps", "the end"))
+    picks = [("overall", lambda scores: scores["columns"]["overall"]["LEVEL_1"]["3d"]),
+             ("vehicle", lambda scores: scores["classes"].get("vehicle", {}).get("LEVEL_1")),
+             ("large", lambda scores: scores["columns"]["large"]["LEVEL_1"]["3d"])]
+    header = ["run"] + [f"{name} L1 3D at step {at}" for name, _ in picks for at in steps + [end]]
+    lines = ["## Learning curve", "", "Every run scored part-way (eval \"curve_steps\") and at the end, so "
+             "that each table shows whether its ordering holds while the runs train.", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for run in plan["runs"]:
+        per_seed = list(runs.get(run["name"], {}).get("seeds", {}).values())
+        row = [run["name"]]
+        for _, value in picks:
+            row += [_fmt([value(s["curve"][at]) if at in s.get("curve", {}) else None for s in per_seed])
+                    for at in steps]
+            row.append(_fmt([value(s["full"]) for s in per_seed]))
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
 
 
 def _table(columns: list[str], names: list[str], runs: dict, lengths: list[int],
