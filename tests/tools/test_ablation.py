@@ -204,20 +204,6 @@ def test_plans_with_unknown_runs_columns_or_training_seeds_are_refused(tmp_path)
                                         "lenient_iou": [0.5] * 3}))
 
 
-def test_the_shipped_plan_is_valid_and_builds_each_variant(tmp_path):
-    """experiments/ablations.json names real variants; each builds the model it claims."""
-    from pathlib import Path
-
-    plan = load_plan(Path(__file__).resolve().parents[2] / "experiments" / "ablations.json")
-    configs = {run["name"]: model_config(plan, run) for run in plan["runs"]}
-    assert configs["stacking_3"].fusion == "early_to_early" and configs["lef_cross"].attention == "cross"
-    assert not configs["lef_no_calibration"].calibration
-    assert not configs["lef_no_window_attention"].window_fusion
-    assert configs["lef_all_tokens"].grid.history_size == configs["lef"].grid.max_pillars
-    run = next(r for r in plan["runs"] if r["name"] == "lef_no_framedrop")
-    assert not train_config(plan, run, 0).frame_drop
-
-
 def test_fixed_history_takes_the_adjacent_frames():
     assert fixed_history(10, 3) == [7, 8, 9, 10] and fixed_history(1, 3) == [0, 1]
 
@@ -269,3 +255,13 @@ def test_the_real_time_plan_starts_every_variant_from_the_shipped_single_frame_w
     single = train_config(plan, plan["runs"][0], 0)  # stacking keeps 16 points a pillar for each sweep
     assert stacking.model.grid.max_points_per_pillar == 3 * single.model.grid.max_points_per_pillar
     assert stacking.crop_pillars > single.crop_pillars and plan["eval"]["frame_lengths"][0] == 3
+    configs = {run["name"]: model_config(plan, run) for run in plan["runs"]}  # each variant what it claims
+    assert configs["lef_cross"].attention == "cross" and configs["lef_mix"].attention == "mix"
+    assert not configs["lef_no_calibration"].calibration and configs["lef"].calibration
+    assert not configs["lef_no_window_attention"].window_fusion and configs["lef"].window_fusion
+    all_tokens = configs["lef_all_tokens"]
+    assert all_tokens.foreground_threshold < 0 < configs["lef"].foreground_threshold
+    assert all_tokens.grid.history_size > configs["lef"].grid.history_size
+    runs = {run["name"]: run for run in plan["runs"]}
+    assert not train_config(plan, runs["lef_no_framedrop"], 0).frame_drop
+    assert train_config(plan, runs["lef"], 0).frame_drop

@@ -1,7 +1,7 @@
 """The paper's ablations on the synthetic benchmark: train every variant of a plan, evaluate them on the
 same held-out sequences, write the tables as Markdown and JSON (`lef ablate PLAN.json -o OUT_DIR`).
 
-A plan (JSON, see experiments/ablations.json) holds:
+A plan (JSON, see experiments/ablations_rt.json) holds:
   "model": ModelConfig overrides shared by every run (a smaller model than the shipped one is fine);
   "train": TrainConfig overrides shared by every run (the budget);
   "eval": {"seeds", "frames", "frame_lengths", "stride", "lenient_iou"?}: validation sequences, the

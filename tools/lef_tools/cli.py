@@ -234,7 +234,7 @@ def _run_card(args: argparse.Namespace) -> int:
 
 
 def _add_ablate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("plan", help="the ablation plan (JSON), e.g. experiments/ablations.json")
+    p.add_argument("plan", help="the ablation plan (JSON), e.g. experiments/ablations_rt.json")
     _add_output(p, "the folder for the run checkpoints, results.json and RESULTS.md (resumes)", folder=True,
                 required=True)
     p.add_argument("--tables-only", action="store_true",
