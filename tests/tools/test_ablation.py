@@ -71,6 +71,7 @@ def test_a_plan_trains_every_run_and_writes_markdown_and_json_tables(tmp_path):
     rows = [line for line in markdown.splitlines() if line.startswith("| ")]
     assert [r.split(" | ")[0][2:] for r in rows[1:5]] == ["single", "stacking", "lef", "lef_fixed"]
     assert "L2 3D at 3 frames" in rows[0] and "history tokens / step" in rows[0]
+    assert "| large L1 3D at 2 frames | large L1 3D at 3 frames |" in rows[0]
     lenient_header = next(r for r in rows if "lenient" in r)  # the lenient columns: a table of their own
     assert "large L1 3D lenient" in lenient_header and "L2 3D lenient at 2 frames" in lenient_header
     assert "IoU thresholds (vehicle, pedestrian, cyclist) (0.5, 0.25, 0.25)" in markdown

@@ -431,10 +431,12 @@ def _cells(column: str, lengths: list[int]) -> list[tuple[str, Callable[[dict], 
     if base == "speed":
         return [(f"vehicle L2 3D{tag} {b}", lambda s, b=b: pick(s["full"])["vehicle_speed_l2_3d"][b], _fmt)
                 for b in SPEED_BUCKETS]
-    if base == "history":
-        return [(f"L2 3D{tag} at {h} frames",
-                 lambda s, h=h: pick(s["by_history"][str(h)])["columns"]["overall"]["LEVEL_2"]["3d"]
-                 if "by_history" in s else None, _fmt) for h in lengths]
+    if base == "history":  # overall, and the large vehicles the paper's Table VI reports
+        def at(h: int, column: str, level: str) -> Callable[[dict], float | None]:
+            return lambda s: (pick(s["by_history"][str(h)])["columns"][column][level]["3d"]
+                              if "by_history" in s else None)
+        return ([(f"L2 3D{tag} at {h} frames", at(h, "overall", "LEVEL_2"), _fmt) for h in lengths]
+                + [(f"large L1 3D{tag} at {h} frames", at(h, "large", "LEVEL_1"), _fmt) for h in lengths])
     return [("history tokens / step", lambda s: s["full"]["history_tokens"], _mean_count)]
 
 
