@@ -254,9 +254,9 @@ def run_plan(plan_path: str | Path, out_dir: str | Path, progress: Progress = qu
             with _claimed(run_folder(out, run, seed)) as mine:
                 if mine and not _scored(plan, out, run, seed):  # else a parallel call holds it or scored it
                     _train_and_score(plan, run, seed, out, progress, on_step)
-    with _results_lock(out):
+    with _results_lock(out):  # the tables of every score stored, not of an older snapshot
         results = _merged(plan, out / "results.json", {})
-    (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
+        (out / "RESULTS.md").write_text(format_tables(results, _latency(plan, out)))
     return results
 
 
