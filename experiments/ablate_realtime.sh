@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The paper's ablations on the shipped real-time architecture (#38): `bash experiments/ablate_realtime.sh`
-# trains and scores experiments/ablations_rt.json into runs/ablations_rt/ (about 6-7 hours of one core, over
+# trains and scores experiments/ablations_rt.json into runs/ablations_rt/ (about 9 hours of one core, over
 # several sessions; lef ablate resumes), then copies its tables to results/ablations/. Started a second time
 # beside the first (one a core), it trains the next run the first is not training; the call that ends last
 # copies the whole tables.

@@ -16,7 +16,7 @@ from lef_model.config import default_config
 from lef_sim.evaluation import ground_truth_of
 from lef_sim.metrics import evaluate
 from lef_sim.sim import simulate_sequence
-from lef_tools.ablation import load_plan
+from lef_tools.ablation import history_frames, load_plan
 
 
 def counts(ground_truth: list[dict]) -> dict:
@@ -37,8 +37,7 @@ def main() -> None:
     args = parser.parse_args()
     ev = load_plan(args.plan)["eval"]
     grid = default_config().grid
-    lengths = ev.get("frame_lengths", [])
-    start, stride = max(lengths, default=1) - 1, ev.get("stride", 1)
+    start, stride = history_frames(ev)
     whole, history = [], []
     for seed in ev["seeds"]:
         for t, frame in enumerate(simulate_sequence(seed, ev["frames"]).frames):

@@ -292,7 +292,7 @@ def _train_and_score(plan: dict, run: dict, seed: int, out: Path, progress: Prog
                                                    progress=progress, shipped_capacities=shipped)),
               **({"curve": curve} if curve else {})}
     if run["name"] in needs_history:
-        start, stride = max(lengths, default=1) - 1, ev.get("stride", 1)
+        start, stride = history_frames(ev)
         scores["by_history"] = {  # keyed by frames seen; scored after n - 1 earlier frames
             str(n): _summary(evaluate_checkpoint(ckpt, seeds, frames, n - 1, stride, start, lenient,
                                                  progress, shipped))
@@ -302,6 +302,12 @@ def _train_and_score(plan: dict, run: dict, seed: int, out: Path, progress: Prog
         temporary = out / "results.json.tmp"
         temporary.write_text(json.dumps(results, indent=2))
         os.replace(temporary, out / "results.json")  # never half written
+
+
+def history_frames(ev: dict) -> tuple[int, int]:
+    """The frame-length table's first scored frame and stride: every `stride`-th frame from the first
+    that has max(frame_lengths) - 1 earlier frames."""
+    return max(ev.get("frame_lengths", []), default=1) - 1, ev.get("stride", 1)
 
 
 def _scored(plan: dict, out: Path, run: dict, seed: int) -> bool:
