@@ -92,10 +92,11 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
     moving[:, 0] = movers[owner, 0] + c * part[:, 0] - s * part[:, 1]
     moving[:, 1] = movers[owner, 1] + s * part[:, 0] + c * part[:, 1]
     moving[:, 6] = movers[owner, 2]
-    boxes = np.concatenate([world.static_box, moving])  # (K, 7) world
-    intensity = np.concatenate([world.static_intensity, world.part_intensity])
-    scatter = np.concatenate([world.static_scatter, np.zeros(len(moving))])
-    plate = np.concatenate([np.zeros(len(world.static_box), dtype=bool), world.part_plate])
+    solid = world.static_see_through <= 0
+    boxes = np.concatenate([world.static_box[solid], moving])  # (K, 7) world
+    intensity = np.concatenate([world.static_intensity[solid], world.part_intensity])
+    scatter = np.concatenate([world.static_scatter[solid], np.zeros(len(moving))])
+    plate = np.concatenate([np.zeros(int(solid.sum()), dtype=bool), world.part_plate])
     reach = config.max_range + np.hypot(boxes[:, 3], boxes[:, 4])
     near = np.hypot(boxes[:, 0] - ex, boxes[:, 1] - ey) < reach
     boxes = transform_boxes(to_vehicle, boxes[near])
@@ -104,13 +105,16 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
     if tilt is not None:
         boxes[:, :3] = boxes[:, :3] @ tilt.T
     hits = rays.cast(boxes, config.max_range, None if tilt is None else tilt[:, 2])
+    ranges, leaf = hits.range, None
+    if not solid.all():  # no draw in a world without see-through foliage
+        ranges, leaf = _see_through(world, ~solid, to_vehicle, tilt, rays, hits.range, rng, config.max_range)
     ego_mask = ego.part >= 0
-    keep = (hits.range < config.max_range) & ~ego_mask & (rng.random(rays.num_rays) >= config.beam_dropout)
-    ranges, own = hits.range, None
+    keep = (ranges < config.max_range) & ~ego_mask & (rng.random(rays.num_rays) >= config.beam_dropout)
+    own = None
     if config.clutter.ego_return_share > 0:  # no draw without it: the validation world's noise stays
         own = ego_mask & (rng.random(rays.num_rays) < config.clutter.ego_return_share)
         keep |= own
-        ranges = np.where(own, ego.range, hits.range)
+        ranges = np.where(own, ego.range, ranges)
     ray = np.flatnonzero(keep)
     distance = ranges[ray] + rng.normal(0.0, config.range_noise, len(ray))
     if scatter.any():  # leaves: the return comes from inside them (no draw in a world without any)
@@ -118,6 +122,8 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
         depth = np.where(hit >= 0, scatter[np.maximum(hit, 0)], 0.0)
         if own is not None:
             depth[own[ray]] = 0.0
+        if leaf is not None:
+            depth[leaf[ray] >= 0] = 0.0
         distance += np.minimum(rng.exponential(1.0, len(ray)), 3.0) * depth  # at most 3 means deep
     xyz = rays.directions[ray] * distance[:, None]
     xyz[:, 2] += config.sensor_height
@@ -127,6 +133,10 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
     if own is not None:
         on_ego = own[ray]
         points[on_ego, 3] = rng.uniform(0.05, 0.4, int(on_ego.sum()))
+    if leaf is not None:
+        on_leaf = leaf[ray] >= 0
+        value = world.static_intensity[~solid][leaf[ray][on_leaf]]
+        points[on_leaf, 3] = np.clip(value + rng.normal(0.0, 0.03, int(on_leaf.sum())), 0.02, 1.0)
     if config.intensity_gamma != 1.0:  # no draw: the same returns, on another intensity scale
         points[:, 3] **= np.float32(config.intensity_gamma)
 
@@ -147,6 +157,23 @@ def _render(world: World, k: int, rays: RayGrid, ego: Hits, rng: np.random.Gener
         num_points=_count_points(points, gt),
         speed=world.speed[k, ids].astype(np.float32), size_bucket=size_bucket(gt),
     )
+
+
+def _see_through(world: World, foliage: np.ndarray, to_vehicle: np.ndarray, tilt: np.ndarray | None,
+                 rays: RayGrid, ranges: np.ndarray, rng: np.random.Generator, max_range: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The ranges of the rays with the see-through foliage (World.static_see_through) in front of what
+    they hit: a ray that crosses a foliage box returns from inside it at an exponential depth of mean
+    1 / rate, if that lies before the box's far side and before its solid hit; otherwise it goes on.
+    Returns the (R,) ranges and (R,) the index among `foliage`'s boxes a ray returned from (-1: none)."""
+    boxes = transform_boxes(to_vehicle, world.static_box[foliage])
+    if tilt is not None:
+        boxes[:, :3] = boxes[:, :3] @ tilt.T
+    entry, leave, part = rays.chords(boxes, max_range)
+    rate = world.static_see_through[foliage][np.maximum(part, 0)]
+    depth = entry + rng.exponential(1.0, len(entry)) / rate
+    inside = (part >= 0) & (depth < leave) & (depth < ranges)
+    return np.where(inside, depth, ranges), np.where(inside, part, -1)
 
 
 def _intensity(hits: Hits, ray: np.ndarray, boxes: np.ndarray, value: np.ndarray, plate: np.ndarray,

@@ -28,6 +28,8 @@ class Clutter:
     bicycle_racks_per_100m: float = 0.0  # 1-6 parked bicycles side by side, no rider (not cyclists)
     motorcycles_per_100m: float = 0.0  # parked motorcycles and scooters 1.7-2.3 m long
     terraces_per_100m: float = 0.0  # café tables and chairs, sometimes a parasol, before a building
+    canopies_per_100m: float = 0.0  # tree crowns 1-6.5 m up that rays see through (sparse returns inside)
+    shrubs_per_100m: float = 0.0  # see-through shrubs 0.5-2.5 m tall at the back of the sidewalk
     ego_return_share: float = 0.0  # share of the rays that meet the ego's body (and mirrors) that return
 
     def __post_init__(self) -> None:
@@ -52,6 +54,9 @@ WORLDS: dict[str, Clutter] = {
                        hydrants_per_100m=1.0, bins_per_100m=2.5, trees_per_100m=4.0, hedges_per_100m=2.0,
                        bushes_per_100m=3.0, fences_per_100m=1.5, bicycle_racks_per_100m=2.0,
                        motorcycles_per_100m=1.0, terraces_per_100m=0.8, ego_return_share=0.5),
+    # the foliage the real frames' phantom pedestrians sit on (docs/real_sweeps.md): crowns and shrubs that
+    # rays see into, returning sparse points spread through them
+    "foliage": Clutter(canopies_per_100m=6.0, shrubs_per_100m=4.0),
 }
 
 

@@ -77,11 +77,42 @@ class RayGrid:
             cos_inc = np.abs(towards)
         part = np.full(n_rays, -1, dtype=np.int64)
         local = np.zeros((n_rays, 3))
-        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+        pairs = self._slabs(boxes, max_range)
+        if pairs is None:
+            return Hits(best, part, cos_inc, local)
+        box_of, ray, near, _, hit, enter, origin, direction = pairs
+        np.minimum.at(best, ray, near)
+        nearest = near == best[ray]
+        win, ray_w, t_w = hit[nearest], ray[nearest], near[nearest]  # pairs holding their ray's nearest hit
+        face = np.where(enter[0][win] == t_w, 0, np.where(enter[1][win] == t_w, 1, 2))  # slab entered last
+        part[ray_w] = box_of[nearest]
+        cos_inc[ray_w] = np.abs(np.choose(face, [d[win] for d in direction]))
+        local[ray_w] = np.stack([o[win] + t_w * d[win] for o, d in zip(origin, direction, strict=True)], 1)
+        return Hits(best, part, cos_inc, local)
+
+    def chords(self, boxes: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where each ray enters and leaves the nearest-entered of (K, 7) boxes, ignoring the ground and
+        any other box: (R,) entry and exit ranges (inf where the ray meets none) and (R,) int64 box index
+        (-1). For see-through things (foliage) cast apart from the solid world."""
+        entry, leave = np.full(self.num_rays, np.inf), np.full(self.num_rays, np.inf)
+        part = np.full(self.num_rays, -1, dtype=np.int64)
+        pairs = self._slabs(np.asarray(boxes, dtype=np.float64).reshape(-1, 7), max_range)
+        if pairs is None:
+            return entry, leave, part
+        box_of, ray, near, far, _, _, _, _ = pairs
+        np.minimum.at(entry, ray, near)
+        nearest = near == entry[ray]
+        part[ray[nearest]] = box_of[nearest]
+        leave[ray[nearest]] = far[nearest]
+        return entry, leave, part
+
+    def _slabs(self, boxes: np.ndarray, max_range: float) -> tuple | None:
+        """The (ray, box) pairs where a ray meets a box in front of the sensor, by the slab method: box
+        and ray index, entry and exit range, the pairs' positions among the candidates, and per candidate
+        the three slabs' entry ranges, the ray's origin and direction in the box frame. None: no pair."""
         box_of, ray = self._candidate_pairs(boxes, max_range)
         if len(ray) == 0:
-            return Hits(best, part, cos_inc, local)
-
+            return None
         cx, cy, cz, length, width, height, yaw = boxes.T
         c, s = np.cos(yaw), np.sin(yaw)
         cb, sb = c[box_of], s[box_of]
@@ -99,15 +130,7 @@ class RayGrid:
         near = np.maximum(np.maximum(enter[0], enter[1]), enter[2])
         far = np.minimum(np.minimum(leave[0], leave[1]), leave[2])
         hit = np.flatnonzero((near <= far) & (near > 0))
-        ray, near = ray[hit], near[hit]
-        np.minimum.at(best, ray, near)
-        nearest = near == best[ray]
-        win, ray_w, t_w = hit[nearest], ray[nearest], near[nearest]  # pairs holding their ray's nearest hit
-        face = np.where(enter[0][win] == t_w, 0, np.where(enter[1][win] == t_w, 1, 2))  # slab entered last
-        part[ray_w] = box_of[win]
-        cos_inc[ray_w] = np.abs(np.choose(face, [d[win] for d in direction]))
-        local[ray_w] = np.stack([o[win] + t_w * d[win] for o, d in zip(origin, direction, strict=True)], 1)
-        return Hits(best, part, cos_inc, local)
+        return box_of[hit], ray[hit], near[hit], far[hit], hit, enter, origin, direction
 
     def _candidate_pairs(self, boxes: np.ndarray, max_range: float) -> tuple[np.ndarray, np.ndarray]:
         """(box index, ray index) of every ray inside a box's beam range and azimuth sector."""

@@ -38,6 +38,9 @@ class World:
     on its front and rear faces. static_box (S, 7) world boxes; static_intensity (S,); static_scatter (S,)
     the mean depth (m) a ray goes into a static box before it returns, exponentially drawn (leaves: a hedge
     returns from inside it, not from its face); 0, a hard surface, everywhere but the clutter's leaves.
+    static_see_through (S,) for foliage that rays pass through (canopies, shrubs): the returns per metre of
+    leaves a ray crosses, so that a ray returns from inside it with probability 1 - exp(-rate * chord) and
+    otherwise goes on to what lies behind; 0, every box that stops its rays (the default).
     """
 
     ego_poses: np.ndarray
@@ -53,6 +56,11 @@ class World:
     static_box: np.ndarray
     static_intensity: np.ndarray
     static_scatter: np.ndarray
+    static_see_through: np.ndarray | None = None  # None: all zeros
+
+    def __post_init__(self) -> None:
+        if self.static_see_through is None:
+            object.__setattr__(self, "static_see_through", np.zeros(len(self.static_box)))
 
 
 class _Lane:
@@ -379,12 +387,13 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
         return near_crossing(s, cross_half + 3 + half)
 
     static_box, static_intensity, group, overhead = _scenery(rng, road, kerbs, walk, at_crossing, config)
-    scatter = np.zeros(len(static_box))
+    scatter, see_through = np.zeros(len(static_box)), np.zeros(len(static_box))
     if config.clutter.any:  # drawn last, so a world without clutter keeps every draw it had
         extra = _clutter(rng, road, kerbs, walk, at_crossing, config)
         extra[2][:] += group.max(initial=0) + 1
-        static_box, static_intensity, group, overhead, scatter = (np.concatenate(pair) for pair in zip(
-            (static_box, static_intensity, group, overhead, scatter), extra, strict=True))
+        static_box, static_intensity, group, overhead, scatter, see_through = (
+            np.concatenate(pair) for pair in zip(
+                (static_box, static_intensity, group, overhead, scatter, see_through), extra, strict=True))
     touching = np.zeros(group.max(initial=-1) + 1, dtype=bool)
     touching[group[_touches(static_box, clear) & ~overhead]] = True
     stay = ~touching[group]
@@ -396,6 +405,7 @@ def build_world(rng: np.random.Generator, num_frames: int, config: SimConfig) ->
         part_box=np.concatenate([parts[:, :6], np.zeros((len(parts), 1))], axis=1),
         part_intensity=parts[:, 6], part_plate=parts[:, 7] > 0,
         static_box=static_box[stay], static_intensity=static_intensity[stay], static_scatter=scatter[stay],
+        static_see_through=see_through[stay],
     )
 
 
@@ -578,7 +588,8 @@ def _scenery(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
 
 
 # ---------------------------------------------------------------- clutter (SimConfig.clutter)
-# A thing is a list of parts (dx, dy, z0, l, w, h, value[, scatter]) in its own frame, x along the road.
+# A thing is a list of parts (dx, dy, z0, l, w, h, value[, scatter[, see_through]]) in its own frame, x along
+# the road (World.static_scatter and World.static_see_through; both 0 when left out).
 
 LEAF_SCATTER = 0.3  # metres: the mean depth a ray goes into a hedge, a bush or a canopy before it returns
 
@@ -705,6 +716,29 @@ def _terrace(rng: np.random.Generator) -> list[tuple]:
     return parts
 
 
+def _canopy(rng: np.random.Generator) -> list[tuple]:
+    """A tree's crown that the rays see through: 4-12 volumes of leaves 0.8-2.5 m across, their bottoms
+    1.0-4 m up, 0.08-0.6 returns per metre of leaves each (the rest of the rays go on behind them:
+    sparse returns spread through the crown, as the real frames' foliage shows); a trunk under 70 %."""
+    base = rng.uniform(1.0, 2.5)
+    parts = []
+    if rng.random() < 0.7:
+        trunk = rng.uniform(0.12, 0.4)
+        parts.append((0, 0, 0, trunk, trunk, base + 1.0, rng.uniform(0.15, 0.3)))
+    for _ in range(int(rng.integers(4, 13))):
+        parts.append((rng.uniform(-2.0, 2.0), rng.uniform(-1.2, 1.2), base + rng.uniform(0, 1.5),
+                      *rng.uniform(0.8, 2.5, 3), rng.uniform(0.05, 0.5), 0.0, rng.uniform(0.08, 0.6)))
+    return parts
+
+
+def _shrub(rng: np.random.Generator) -> list[tuple]:
+    """Shrubs the rays see into: 1-4 volumes of leaves from the ground, 0.8-3 m long, 0.5-2.5 m tall,
+    0.4-1.5 returns per metre of leaves each."""
+    return [(rng.uniform(-1.5, 1.5), rng.uniform(-0.3, 0.3), 0, rng.uniform(0.8, 3.0), rng.uniform(0.6, 1.6),
+             rng.uniform(0.5, 2.5), rng.uniform(0.05, 0.5), 0.0, rng.uniform(0.4, 1.5))
+            for _ in range(int(rng.integers(1, 5)))]
+
+
 # kind: (density field of Clutter, shape, where it stands: the "kerb" strip or the "back" of the sidewalk)
 _CLUTTER_KINDS = (
     ("poles_per_100m", _pole, "kerb"), ("sign_posts_per_100m", _sign_post, "kerb"),
@@ -712,7 +746,8 @@ _CLUTTER_KINDS = (
     ("bins_per_100m", _bins, "kerb"), ("trees_per_100m", _tree, "kerb"), ("hedges_per_100m", _hedge, "back"),
     ("bushes_per_100m", _bush, "back"), ("fences_per_100m", _fence, "back"),
     ("bicycle_racks_per_100m", _bicycle_rack, "kerb"), ("motorcycles_per_100m", _motorcycle, "kerb"),
-    ("terraces_per_100m", _terrace, "back"),
+    ("terraces_per_100m", _terrace, "back"), ("canopies_per_100m", _canopy, "kerb"),
+    ("shrubs_per_100m", _shrub, "back"),
 )
 
 
@@ -720,7 +755,7 @@ def _clutter(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
              at_crossing, config: SimConfig) -> tuple[np.ndarray, ...]:
     """The street's hard negatives of `config.clutter` along both sides, as `_scenery` returns its things:
     (S, 7) world boxes, (S,) intensity, (S,) group (one a thing) and (S,) overhead (all False), then (S,)
-    the scatter depth of each box (World.static_scatter).
+    the scatter depth of each box (World.static_scatter) and its see-through rate (World.static_see_through).
 
     "kerb" things stand on the sidewalk's kerb strip, "back" things along the back of the sidewalk; a thing
     that reaches the road (or a crossing) is dropped whole by the caller, like any scenery."""
@@ -728,6 +763,7 @@ def _clutter(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
     values: list[float] = []
     groups: list[int] = []
     scatter: list[float] = []
+    see_through: list[float] = []
     group = 0
     s_lo, s_hi = float(road[0, 0]), float(road[-1, 0])
     for name, shape, where in _CLUTTER_KINDS:
@@ -737,7 +773,8 @@ def _clutter(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
         for side, kerb in ((-1, kerbs[0]), (1, kerbs[1])):
             count = rng.poisson(density * (s_hi - s_lo) / 100)
             for s in rng.uniform(s_lo, s_hi, count):
-                parts = np.array([(*part, 0.0)[:8] for part in shape(rng)], dtype=np.float64).reshape(-1, 8)
+                parts = np.array([(*part, 0.0, 0.0)[:9] for part in shape(rng)], dtype=np.float64)
+                parts = parts.reshape(-1, 9)
                 if not len(parts):  # a fence whose every section is missing
                     continue
                 half = float(np.max(np.abs(parts[:, 1]) + parts[:, 4] / 2))  # reach across the road
@@ -750,11 +787,12 @@ def _clutter(rng: np.random.Generator, road: np.ndarray, kerbs: tuple[float, flo
                 group += 1
                 centre, heading = _road_point(road, float(s), d)
                 c, sn = np.cos(heading), np.sin(heading)
-                for dx, dy, z0, length, width, height, value, depth in parts:
+                for dx, dy, z0, length, width, height, value, depth, rate in parts:
                     boxes.append([centre[0] + c * dx - sn * dy, centre[1] + sn * dx + c * dy, z0 + height / 2,
                                   length, width, height, heading])
                     values.append(float(np.clip(value + rng.normal(0, 0.02), 0.02, 1.0)))
                     groups.append(group)
                     scatter.append(depth)
+                    see_through.append(rate)
     return (np.array(boxes).reshape(-1, 7), np.array(values), np.array(groups, dtype=np.int64),
-            np.zeros(len(boxes), dtype=bool), np.array(scatter))
+            np.zeros(len(boxes), dtype=bool), np.array(scatter), np.array(see_through))

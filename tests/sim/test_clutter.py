@@ -1,5 +1,6 @@
-"""The street's clutter (sim_config.Clutter, the "clutter" world): unlabelled hard negatives, off the road,
-leaves that scatter, the ego's own returns, and a validation world that stays as it was."""
+"""The street's clutter (sim_config.Clutter, the "clutter" and "foliage" worlds): unlabelled hard negatives,
+off the road, leaves that scatter, foliage that rays see through, the ego's own returns, and a validation
+world that stays as it was."""
 
 from __future__ import annotations
 
@@ -49,6 +50,18 @@ def test_each_kind_adds_things_of_its_size_off_the_road(kind):
     assert behind.any() and np.abs(new[behind, 1]).min() > 5.0  # beyond the kerbs (>= 5.3 m out)
 
 
+def _one_box_world(box: list[float], scatter: float = 0.0, see_through: float = 0.0,
+                   behind: list[float] | None = None) -> World:
+    boxes = [box] + ([behind] if behind else [])
+    return World(ego_poses=np.zeros((1, 3)), ego_speed=np.zeros(1), poses=np.zeros((1, 0, 3)),
+                 speed=np.zeros((1, 0)), labels=np.zeros(0, np.int32), extents=np.zeros((0, 3)),
+                 part_owner=np.zeros(0, np.int64), part_box=np.zeros((0, 7)), part_intensity=np.zeros(0),
+                 part_plate=np.zeros(0, bool), static_box=np.array(boxes),
+                 static_intensity=np.full(len(boxes), 0.2),
+                 static_scatter=np.array([scatter] + [0.0] * (len(boxes) - 1)),
+                 static_see_through=np.array([see_through] + [0.0] * (len(boxes) - 1)))
+
+
 def test_leaves_return_from_inside_and_hard_things_from_their_face():
     """One box 10 m ahead, taller than the sensor (so no ray meets its top): with leaves' scatter most
     returns lie deeper than 0.1 m behind its near face; a hard box's lie on it (no range noise here)."""
@@ -57,16 +70,45 @@ def test_leaves_return_from_inside_and_hard_things_from_their_face():
     ego = rays.cast(ego_body(config.sensor_height), np.inf)
     depth = []
     for scatter in (0.0, 0.3):
-        world = World(ego_poses=np.zeros((1, 3)), ego_speed=np.zeros(1), poses=np.zeros((1, 0, 3)),
-                      speed=np.zeros((1, 0)), labels=np.zeros(0, np.int32), extents=np.zeros((0, 3)),
-                      part_owner=np.zeros(0, np.int64), part_box=np.zeros((0, 7)), part_intensity=np.zeros(0),
-                      part_plate=np.zeros(0, bool), static_box=np.array([[10.5, 0, 1.5, 1.0, 1.0, 3.0, 0.0]]),
-                      static_intensity=np.array([0.2]), static_scatter=np.array([scatter]))
+        world = _one_box_world([10.5, 0, 1.5, 1.0, 1.0, 3.0, 0.0], scatter=scatter)
         frame = _render(world, 0, rays, ego, np.random.default_rng(0), config)
         on = frame.points[(frame.points[:, 2] > 0.2) & (np.abs(frame.points[:, 1]) < 0.5)]
         depth.append(on[:, 0] - 10.0)
     assert len(depth[0]) > 50 and np.abs(depth[0]).max() < 1e-3
     assert np.mean(depth[1] > 0.1) > 0.5 and depth[1].max() <= 0.9 + 1e-6
+
+
+@pytest.mark.parametrize("rate", [0.3, 2.0])
+def test_see_through_foliage_returns_from_inside_with_the_share_its_rate_gives(rate):
+    """A 1 m deep crown 10 m ahead, 1-3 m up, before a wall at 14 m: of the rays that cross it, about
+    1 - exp(-rate) return from inside it, the rest from the wall behind; none return from in front of it
+    or between it and the wall."""
+    config = SimConfig(azimuth_steps=2000, range_noise=0.0, beam_dropout=0.0)
+    rays = RayGrid(np.deg2rad(config.beam_elevations_deg()), config.azimuth_steps, config.sensor_height)
+    ego = rays.cast(ego_body(config.sensor_height), np.inf)
+    world = _one_box_world([10.5, 0, 2.0, 1.0, 2.0, 2.0, 0.0], see_through=rate,
+                           behind=[14.5, 0, 2.5, 1.0, 8.0, 5.0, 0.0])
+    frame = _render(world, 0, rays, ego, np.random.default_rng(0), config)
+    p = frame.points
+    cone = (np.abs(p[:, 1] / p[:, 0]) < 0.9 / 10.5) & (p[:, 0] > 1)  # the rays through the crown's middle
+    cone &= (p[:, 2] - config.sensor_height) / p[:, 0] > (1.1 - config.sensor_height) / 10
+    cone &= (p[:, 2] - config.sensor_height) / p[:, 0] < (2.9 - config.sensor_height) / 11
+    x = p[cone, 0]
+    inside, wall = (x > 10.0 - 1e-6) & (x < 11.0 + 1e-6), x > 14.0 - 1e-6
+    assert len(x) > 200 and np.all(inside | wall)
+    expected = 1 - np.exp(-rate)
+    assert abs(inside.mean() - expected) < 0.06, (inside.mean(), expected)
+    assert np.std(x[inside]) > 0.1  # spread through the crown, not on its face
+
+
+def test_the_foliage_world_draws_see_through_crowns_and_shrubs_only():
+    world = build_world(np.random.default_rng(6), 5, SimConfig(clutter=WORLDS["foliage"]))
+    plain = build_world(np.random.default_rng(6), 5, SimConfig())
+    new = slice(len(plain.static_box), None)
+    assert np.all(world.static_see_through[:len(plain.static_box)] == 0)
+    leaves = world.static_see_through[new] > 0
+    assert leaves.sum() >= 20 and (~leaves).sum() < leaves.sum()  # the trunks are solid
+    assert np.all(world.static_scatter[new][leaves] == 0)
 
 
 def test_the_ego_returns_only_in_the_clutter_world():

@@ -42,13 +42,13 @@ def _crop(points: np.ndarray, centre: np.ndarray, yaw: float) -> np.ndarray:
 
 def simulated_things(seeds: tuple[int, ...] = (3, 4, 5), sensor: str = "hdl64e", per_kind: int = 2
                      ) -> list[tuple[str, np.ndarray]]:
-    """[(kind, crop)] for each clutter density of the "clutter" world: that kind alone at five times its
-    density, in the first frame of each of `seeds` on `sensor` (KITTI's by default, on flat ground) until
-    `per_kind` of the nearest things in RANGE_M that the parked vehicles do not hide are found."""
+    """[(kind, crop)] for each clutter density: that kind alone at five times its density in the named world
+    (sim_config.WORLDS) that draws it most densely, in the first frame of each of `seeds` on `sensor`
+    (KITTI's by default, on flat ground) until `per_kind` of the nearest things in RANGE_M that the parked
+    vehicles do not hide are found."""
     out = []
-    dense = WORLDS["clutter"]
     for name in (f for f in Clutter.__dataclass_fields__ if f.endswith("_per_100m")):
-        clutter = Clutter(**{name: 5 * getattr(dense, name)})
+        clutter = Clutter(**{name: 5 * max(getattr(world, name) for world in WORLDS.values())})
         config = sensor_preset(sensor, clutter=clutter, max_tilt_deg=0.0)  # flat ground: level side views
         found = 0
         for seed in seeds:
