@@ -19,13 +19,7 @@ wait
 lef train -o runs/lef_foliage50_3k $LEF --steps 3000 --threads 2 --world foliage --world-share 0.5
 python experiments/train_world.py canopies@foliage shrubs_per_100m=0 -o runs/lef_canopies100 $LEF --steps 1500 \
   --threads 2 --world-share 1
-for name in lef_foliage50 lef_foliage100 lef_foliage50_3k lef_canopies100; do
-  lef ship --checkpoint runs/$name/last.pt -o runs/$name/shipped.pt
-  lef export --checkpoint runs/$name/shipped.pt -o runs/$name/model.onnx
-  lef eval-real --data ../shared/data/real --threads 1 --model runs/$name/model.onnx -o runs/$name/eval_real.json
-  lef eval --seeds 0-3 --frames 40 --score-threshold 0.05 --threads 2 --model runs/$name/model.onnx \
-    -o runs/$name/eval.json
-done
+bash experiments/score_runs.sh 2 lef_foliage50 lef_foliage100 lef_foliage50_3k lef_canopies100
 python experiments/summarise_runs.py results/clutter/foliage.json shipped=results control=runs/lef_gamma1 \
   foliage50=runs/lef_foliage50 foliage100=runs/lef_foliage100 foliage50_3k=runs/lef_foliage50_3k \
   canopies100=runs/lef_canopies100

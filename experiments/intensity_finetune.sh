@@ -20,13 +20,7 @@ lef train -o runs/lef_gamma2 $LEF --intensity-gamma 2 &
 lef train -o runs/single_gamma3 $SINGLE --intensity-gamma 3 &
 lef train -o runs/single_gamma2 $SINGLE --intensity-gamma 2
 wait
-for name in lef_gamma1 lef_gamma2 lef_gamma3 single_gamma2 single_gamma3; do
-  lef ship --checkpoint runs/$name/last.pt -o runs/$name/shipped.pt
-  lef export --checkpoint runs/$name/shipped.pt -o runs/$name/model.onnx
-  lef eval-real --data ../shared/data/real --threads 1 --model runs/$name/model.onnx -o runs/$name/eval_real.json
-  lef eval --seeds 0-3 --frames 40 --score-threshold 0.05 --threads 1 --model runs/$name/model.onnx \
-    -o runs/$name/eval.json
-done
+bash experiments/score_runs.sh 1 lef_gamma1 lef_gamma2 lef_gamma3 single_gamma2 single_gamma3
 mkdir -p runs/shipped_single
 cp results/eval_single.json runs/shipped_single/eval.json
 cp results/eval_real_single.json runs/shipped_single/eval_real.json
