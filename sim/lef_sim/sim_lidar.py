@@ -96,7 +96,7 @@ class RayGrid:
         (-1). For see-through things (foliage) cast apart from the solid world."""
         entry, leave = np.full(self.num_rays, np.inf), np.full(self.num_rays, np.inf)
         part = np.full(self.num_rays, -1, dtype=np.int64)
-        pairs = self._slabs(np.asarray(boxes, dtype=np.float64).reshape(-1, 7), max_range)
+        pairs = self._slabs(boxes, max_range)
         if pairs is None:
             return entry, leave, part
         box_of, ray, near, far, _, _, _, _ = pairs
@@ -110,6 +110,7 @@ class RayGrid:
         """The (ray, box) pairs where a ray meets a box in front of the sensor, by the slab method: box
         and ray index, entry and exit range, the pairs' positions among the candidates, and per candidate
         the three slabs' entry ranges, the ray's origin and direction in the box frame. None: no pair."""
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
         box_of, ray = self._candidate_pairs(boxes, max_range)
         if len(ray) == 0:
             return None

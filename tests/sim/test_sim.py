@@ -99,6 +99,19 @@ def test_a_box_behind_another_gets_no_points_on_the_rays_the_front_one_takes():
     assert np.all(both.range[shared] < back_alone.range[shared])
 
 
+def test_chords_enter_where_the_cast_hits_and_leave_behind_it():
+    """RayGrid.chords sees through: a ray through both boxes enters the front one where `cast` hits it,
+    and leaves it beyond; one box given as a plain list of 7 is taken as a (1, 7) array by both."""
+    grid = RayGrid(np.deg2rad(np.linspace(2.4, -17.6, 64)), 720, 2.0)
+    front = [10.0, 0.0, 1.0, 2.0, 2.0, 2.0, 0.3]
+    hits = grid.cast(front, 75.0)
+    entry, leave, part = grid.chords(np.array([front, [20.0, 0.5, 2.0, 4.0, 6.0, 4.0, -0.2]]), 75.0)
+    on = hits.part == 0
+    assert on.sum() > 20 and np.all(part[on] == 0)
+    assert np.allclose(entry[on], hits.range[on]) and np.all(leave[on] > entry[on])
+    assert np.all(np.isinf(entry[part < 0])) and np.all(part[~on] != 0)
+
+
 def test_a_box_returns_only_its_near_faces():
     """Self-occlusion: hits on a box lie on the faces turned to the sensor."""
     grid = RayGrid(np.deg2rad(np.linspace(2.4, -17.6, 64)), 2000, 2.0)
